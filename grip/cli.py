@@ -1,0 +1,107 @@
+"""The ``grip`` command line. Each leaf command lives in its own module, imported only when used.
+
+A command module provides ``add_arguments(parser)`` and ``run(args) -> int``. Only ``train``,
+``export`` and ``serve`` reach up into ``model/``, ``export/`` or ``service/`` (DESIGN §2); ``bench
+splat`` also times the torch op and therefore needs the ``train`` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from grip.errors import GripError
+
+# (command words) -> (module, one-line help)
+COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("data", "synth"): ("grip.synth.command", "render synthetic indoor RGB-D sequences (7-Scenes layout)"),
+    ("data", "preview"): (
+        "grip.synth.preview",
+        "draw a contact sheet (colour, depth, trajectory) of a dataset",
+    ),
+    ("data", "prepare"): (
+        "grip.benchmark",
+        "build image/fragment pairs and metadata JSONL from RGB-D sequences",
+    ),
+    ("bench", "pose"): (
+        "grip.pnp_bench",
+        "benchmark the PnP solvers against OpenCV (and PoseLib if installed)",
+    ),
+    ("bench", "splat"): (
+        "export.bench_splat",
+        "benchmark the Gaussian splatter: NumPy, torch, split ONNX graph",
+    ),
+    ("bench", "synth"): ("grip.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
+}
+
+
+def _groups() -> dict[str, list[tuple[str, ...]]]:
+    out: dict[str, list[tuple[str, ...]]] = {}
+    for words in COMMANDS:
+        out.setdefault(words[0], []).append(words)
+    return out
+
+
+def _usage() -> str:
+    lines = ["usage: grip <command> [<subcommand>] [options]", "", "commands:"]
+    for words, (_, help_) in COMMANDS.items():
+        lines.append(f"  {' '.join(words):<16} {help_}")
+    lines.append("")
+    lines.append("Run 'grip <command> <subcommand> --help' for the options of one command.")
+    return "\n".join(lines)
+
+
+def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
+    for n in (2, 1):
+        words = tuple(argv[:n])
+        if words in COMMANDS:
+            return words, argv[n:]
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    if argv[0] in ("-V", "--version"):
+        from grip import __version__
+
+        print(f"grip {__version__}")
+        return 0
+    found = _resolve(argv)
+    if found is None:
+        groups = _groups()
+        if argv[0] in groups:
+            subs = ", ".join(w[1] for w in groups[argv[0]] if len(w) > 1)
+            print(f"grip {argv[0]}: choose one of: {subs}", file=sys.stderr)
+        else:
+            print(f"grip: unknown command {argv[0]!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    words, rest = found
+    module_name, help_ = COMMANDS[words]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        print(
+            f"grip {' '.join(words)}: needs the missing package {exc.name!r} "
+            f"(install the project's extras, e.g. pip install -e '.[train]')",
+            file=sys.stderr,
+        )
+        return 2
+    parser = argparse.ArgumentParser(prog=f"grip {' '.join(words)}", description=help_)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except GripError as exc:
+        print(f"grip {' '.join(words)}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

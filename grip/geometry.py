@@ -97,7 +97,8 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     points = np.asarray(points)
     dtype = points.dtype if np.issubdtype(points.dtype, np.floating) else np.float64
     T = np.asarray(T, dtype=np.float64)
-    out = points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    # einsum, not (N,3) @ (3,3): NumPy's matmul path for that shape is ~5x slower here.
+    out = np.einsum("ij,nj->ni", T[:3, :3], points.astype(np.float64, copy=False)) + T[:3, 3]
     return out.astype(dtype, copy=False)
 
 

@@ -1,0 +1,41 @@
+"""``grip data synth``: render synthetic indoor RGB-D sequences in the 7-Scenes layout."""
+
+from __future__ import annotations
+
+import argparse
+
+from grip.synth.generate import generate, parse_size
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output folder (one sub-folder per scene)")
+    parser.add_argument("--scenes", type=int, default=10, help="number of rooms (default 10)")
+    parser.add_argument("--sequences", type=int, default=4, help="sequences per room (default 4)")
+    parser.add_argument("--frames", type=int, default=300, help="frames per sequence (default 300)")
+    parser.add_argument("--size", default="640x480", help="image size WxH (default 640x480; K is scaled)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical files)")
+    parser.add_argument(
+        "--test-every",
+        type=int,
+        default=5,
+        help="every N-th scene is a test scene using the reserved test textures (0: none)",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    size = parse_size(args.size)
+    dirs = generate(
+        args.out,
+        scenes=args.scenes,
+        sequences=args.sequences,
+        frames=args.frames,
+        size=size,
+        seed=args.seed,
+        test_every=args.test_every,
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")
+    return 0

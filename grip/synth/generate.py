@@ -1,0 +1,234 @@
+"""Write synthetic RGB-D sequences in the 7-Scenes layout (see docs/synth.md).
+
+``DIR/<scene>/seq-XX/frame-XXXXXX.{color.png,depth.png,pose.txt}`` (colour RGB PNG, depth uint16 mm with
+0 = invalid, pose = T_world_from_camera 4x4 text), ``DIR/<scene>/camera-intrinsics.txt`` (3x3 K),
+``TrainSplit.txt`` / ``TestSplit.txt`` (lines ``sequenceN``) and ``scene.json``.
+
+Everything is a pure function of (seed, scene index, sequence index, frame count, image size): scenes and
+trajectories do not depend on how many scenes or sequences are generated, and trajectories do not depend on
+the image size. Files are byte-identical for the same arguments.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from grip.errors import GripInputError
+from grip.geometry import K_7SCENES, resize_intrinsics
+from grip.io import write_depth, write_image
+from grip.synth import sensor
+from grip.synth.render import Renderer, cast
+from grip.synth.scene import Scene, make_scene
+from grip.synth.trajectory import make_trajectory
+
+GENERATOR_VERSION = "1.0.0"
+DEFAULT_SIZE = (640, 480)
+CHECK_SIZE = (64, 48)  # low-resolution view check used while building trajectories
+
+
+def camera_matrix(size: tuple[int, int] = DEFAULT_SIZE) -> np.ndarray:
+    """K for an image of ``size`` = (W, H): the 7-Scenes K (fx = fy = 585, cx = 320, cy = 240 at 640x480)
+    resized pixel-centre aligned (grip.geometry.resize_intrinsics)."""
+    W, H = size
+    return resize_intrinsics(K_7SCENES, (480, 640), (H, W))
+
+
+def scene_name(index: int) -> str:
+    return f"synth-{index:03d}"
+
+
+def scene_role(index: int, test_every: int) -> str:
+    """Role of scene ``index``: "test" for every ``test_every``-th scene (index + 1 divisible by it), else
+    "train"; ``test_every`` <= 0 gives no test scenes."""
+    return "test" if test_every > 0 and (index + 1) % test_every == 0 else "train"
+
+
+def split_sequences(num_sequences: int, role: str) -> tuple[list[int], list[int]]:
+    """(train, test) sequence numbers (1-based). Test scenes: all sequences in TestSplit. Training scenes:
+    the last max(1, S // 3) sequences in TestSplit (none if S == 1), the others in TrainSplit."""
+    seqs = list(range(1, num_sequences + 1))
+    if role == "test":
+        return [], seqs
+    n_test = 0 if num_sequences < 2 else max(1, num_sequences // 3)
+    return seqs[: num_sequences - n_test], seqs[num_sequences - n_test :]
+
+
+def _seed_of(*keys: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(k) for k in keys])
+
+
+def build_scene(seed: int, index: int, test_every: int = 5) -> Scene:
+    role = scene_role(index, test_every)
+    scene_seed = int(_seed_of(seed, index).generate_state(1)[0])
+    return make_scene(scene_seed, scene_name(index), role)
+
+
+def _view_check(check: Renderer):
+    """A low-resolution test that a pose looks at content: few very near pixels, a moderate median depth,
+    little beyond the sensor range, not only bare walls / floor / ceiling."""
+
+    def ok(T: np.ndarray) -> bool:
+        T = np.asarray(T)
+        z, pid = cast(check.scene, check.prims, T[:3, :3], T[:3, 3], check.rays)
+        z = np.where(np.isfinite(z), z, 99.0)
+        return bool(
+            np.mean(z < 0.5) <= 0.02
+            and 0.8 <= float(np.median(z)) <= 4.0
+            and np.mean(z > sensor.MAX_RANGE) <= 0.3
+            and np.mean(pid == 0) <= 0.85
+        )
+
+    return ok
+
+
+def sequence_poses(scene: Scene, seed: int, index: int, seq: int, frames: int) -> np.ndarray:
+    """Camera poses T_world_from_camera (frames,4,4) of sequence ``seq`` (1-based) of scene ``index``."""
+    rng = np.random.default_rng(_seed_of(seed, index, seq, 0x7A))
+    check = Renderer(scene, camera_matrix(CHECK_SIZE), *CHECK_SIZE, shadows=False)
+    return make_trajectory(scene, rng, frames, view_check=_view_check(check))
+
+
+def _format_matrix(M: np.ndarray) -> str:
+    return "".join("\t".join(f"{v: .9e}" for v in row) + "\n" for row in np.asarray(M, dtype=np.float64))
+
+
+def render_sequence(
+    scene: Scene,
+    poses: np.ndarray,
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    renderer: Renderer | None = None,
+) -> Iterable[tuple[np.ndarray, np.ndarray]]:
+    """Yield (colour (H,W,3) uint8, depth (H,W) float32 metres) for every pose."""
+    W, H = size
+    renderer = renderer or Renderer(scene, camera_matrix(size), W, H)
+    bank = sensor.NoiseBank.make(rng, H, W)
+    params = sensor.ColorParams(vignette=float(rng.uniform(0.1, 0.35)))
+    vig = sensor.vignette_map(H, W, params.vignette)
+    bias = float(2.0 ** rng.uniform(-0.35, 0.25))
+    log_e = None
+    for T in poses:
+        fr = renderer.render(T)
+        ae = math.log(sensor.auto_exposure(fr.color))
+        log_e = ae if log_e is None else 0.85 * log_e + 0.15 * ae
+        color = sensor.expose(fr.color, math.exp(log_e) * bias, vig, bank, rng, params)
+        depth = sensor.simulate_depth(fr.depth, fr.cos, fr.no_depth, bank, rng)
+        yield color, depth
+
+
+def _write_sequence(job: tuple) -> int:
+    out_dir, seed, index, seq, frames, size, test_every, progress_queue = job
+    scene = build_scene(seed, index, test_every)
+    poses = sequence_poses(scene, seed, index, seq, frames)
+    seq_dir = Path(out_dir) / scene.name / f"seq-{seq:02d}"
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(_seed_of(seed, index, seq, 0xC0))
+    for k, (color, depth) in enumerate(render_sequence(scene, poses, size, rng)):
+        stem = seq_dir / f"frame-{k:06d}"
+        write_image(f"{stem}.color.png", color)
+        write_depth(f"{stem}.depth.png", depth)
+        Path(f"{stem}.pose.txt").write_text(_format_matrix(poses[k]))
+        if progress_queue is not None:
+            progress_queue(1)
+    return frames
+
+
+def _write_scene_files(
+    out_dir: Path, scene: Scene, seed: int, index: int, sequences: int, frames: int, size: tuple[int, int]
+) -> None:
+    sdir = out_dir / scene.name
+    sdir.mkdir(parents=True, exist_ok=True)
+    K = camera_matrix(size)
+    (sdir / "camera-intrinsics.txt").write_text(_format_matrix(K))
+    train, test = split_sequences(sequences, scene.role)
+    (sdir / "TrainSplit.txt").write_text("".join(f"sequence{s}\n" for s in train))
+    (sdir / "TestSplit.txt").write_text("".join(f"sequence{s}\n" for s in test))
+    meta = {
+        "generator": "grip.synth",
+        "version": GENERATOR_VERSION,
+        "seed": int(seed),
+        "index": int(index),
+        "scene_seed": int(scene.seed),
+        "role": scene.role,
+        "texture_split": "test" if scene.role == "test" else "train",
+        "textures": scene.texture_names(),
+        "splits": {"train": [f"sequence{s}" for s in train], "test": [f"sequence{s}" for s in test]},
+        "frames_per_sequence": int(frames),
+        "image_size": [int(size[0]), int(size[1])],
+        "K": [[round(float(v), 6) for v in row] for row in K],
+        "depth": {
+            "unit": "mm",
+            "invalid": 0,
+            "max_range_m": sensor.MAX_RANGE,
+            "sigma_m": f"{sensor.DEPTH_SIGMA0} + {sensor.DEPTH_SIGMA2} * (z - {sensor.DEPTH_Z0})^2",
+        },
+        "pose": "T_world_from_camera (camera-to-world), world z up, metres",
+        **scene.summary(),
+    }
+    body = ",\n".join(f" {json.dumps(k)}: {json.dumps(meta[k])}" for k in sorted(meta))
+    (sdir / "scene.json").write_text("{\n" + body + "\n}\n")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'640x480' -> (640, 480)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise GripInputError("--size", f"expected WxH (e.g. 640x480), got {text!r}") from None
+    if w < 8 or h < 8 or w > 4096 or h > 4096:
+        raise GripInputError("--size", f"image size must be between 8 and 4096 pixels a side, got {w}x{h}")
+    return w, h
+
+
+def generate(
+    out_dir: str | os.PathLike,
+    scenes: int = 10,
+    sequences: int = 4,
+    frames: int = 300,
+    size: tuple[int, int] = DEFAULT_SIZE,
+    seed: int = 0,
+    *,
+    test_every: int = 5,
+    workers: int = 1,
+    progress: bool = True,
+) -> list[Path]:
+    """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
+
+    Scene i is a test scene (test textures only, all sequences in TestSplit) when (i + 1) % test_every == 0.
+    ``workers`` > 1 renders sequences in parallel processes (the output is the same).
+    """
+    if scenes < 1 or sequences < 1 or frames < 1:
+        raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
+    if sequences > 99:
+        raise GripInputError("generate", "at most 99 sequences per scene (seq-XX)")
+    size = (int(size[0]), int(size[1]))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dirs = []
+    for i in range(scenes):
+        scene = build_scene(seed, i, test_every)
+        _write_scene_files(out, scene, seed, i, sequences, frames, size)
+        dirs.append(out / scene.name)
+    jobs = [
+        (str(out), seed, i, s, frames, size, test_every)
+        for i in range(scenes)
+        for s in range(1, sequences + 1)
+    ]
+    from tqdm import tqdm
+
+    with tqdm(total=len(jobs) * frames, unit="frame", disable=not progress, desc="grip data synth") as bar:
+        if workers <= 1:
+            for job in jobs:
+                _write_sequence((*job, bar.update))
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                for n in pool.map(_write_sequence, [(*job, None) for job in jobs]):
+                    bar.update(n)
+    return dirs

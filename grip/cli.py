@@ -33,6 +33,11 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "benchmark the Gaussian splatter: NumPy, torch, split ONNX graph",
     ),
     ("bench", "synth"): ("grip.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
+    ("train",): ("model.commands_train", "train stage 1 or 2 on a benchmark (needs the train extra)"),
+    ("eval",): (
+        "model.commands_eval",
+        "evaluate a checkpoint or bundle: per-scene IR / FMR / RR / RRE / RTE",
+    ),
 }
 
 

@@ -1,0 +1,85 @@
+"""``make demo``: the data pipeline end to end on a small synthetic scene, then a registration.
+
+1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``;
+2. draw its contact sheet;
+3. build image/fragment pairs with the benchmark builder;
+4. if a trained stage-1 checkpoint is shipped under ``weights/``, register one test pair with it and
+   print the pose error against the ground truth.
+Everything goes under ``runs/demo/`` (git-ignored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _register_first_pair(bench: Path, checkpoint: Path) -> None:
+    """Run the shipped stage-1 checkpoint on the first test pair (needs torch; skipped without it)."""
+    try:
+        from model.inference import load_checkpoint, register_pair  # noqa: PLC0415
+    except ModuleNotFoundError as exc:
+        print(f"[demo] skipping registration: {exc.name} is not installed (pip install -e '.[train]')")
+        return
+    from grip.benchmark import load_pairs
+    from grip.geometry import rotation_angle_deg
+    from grip.metrics import registration_rmse
+
+    pairs = load_pairs(bench, "test")
+    if not pairs:
+        print("[demo] no test pairs to register")
+        return
+    pair = pairs[0]
+    net = load_checkpoint(checkpoint)
+    out = register_pair(net, pair)
+    T_gt = pair.T_camera_from_cloud
+    T = out["T_camera_from_cloud"]
+    cloud = pair.load_cloud()
+    print(f"[demo] registered {pair.image} against {pair.cloud}:")
+    print(f"       {out['num_correspondences']} correspondences, success={out['success']}")
+    print(
+        f"       rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, "
+        f"translation error {np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, "
+        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m grip.demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(ROOT / "runs" / "demo"))
+    parser.add_argument("--frames", type=int, default=50)
+    parser.add_argument("--size", default="320x240")
+    args = parser.parse_args(argv)
+
+    from grip import io
+    from grip.benchmark import prepare_benchmark
+    from grip.synth import generate
+    from grip.synth.generate import parse_size
+    from grip.synth.preview import contact_sheet
+
+    out = Path(args.out)
+    data, bench = out / "synth", out / "bench"
+    print(f"[demo] 1/4 rendering 1 scene x 2 sequences x {args.frames} frames at {args.size} -> {data}")
+    generate(data, scenes=1, sequences=2, frames=args.frames, size=parse_size(args.size), seed=7)
+    sheet = out / "preview.png"
+    io.write_image(sheet, contact_sheet(data, frames=4, thumb=160))
+    print(f"[demo] 2/4 contact sheet (colour, depth, trajectory) -> {sheet}")
+    print(f"[demo] 3/4 building the benchmark -> {bench}")
+    summary = prepare_benchmark("7scenes", data, bench, min_overlap=0.3, val=False, overwrite=True)
+    print(f"       pairs per split: {summary.get('pairs')}")
+    ckpt = ROOT / "weights" / "stage1-cpu-small.safetensors"
+    if ckpt.is_file():
+        print(f"[demo] 4/4 registering a test pair with {ckpt.relative_to(ROOT)}")
+        _register_first_pair(bench, ckpt)
+    else:
+        print("[demo] 4/4 no trained checkpoint under weights/ yet: registration step skipped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Coarse-to-fine correspondence selection in NumPy (the data-dependent part kept out of the networks).
+
+Inputs are L2-normalised features from the stage-1/2 networks:
+
+- coarse: image patches ``img_feats_c`` (M, C) on the stride-8 grid (row-major), point nodes
+  ``pcd_feats_c`` (N_c, C) (the last pyramid level);
+- fine: image pixels ``img_feats_f`` (H_f*W_f, C_f) on the fine grid (row-major), points
+  ``pcd_feats_f`` (N_f, C_f) (pyramid level 0).
+
+Coarse matching is a mutual top-k on feature distance over valid patches x valid nodes; each
+matched (patch, node) pair is refined by a mutual top-k between the patch's fine pixels and the
+node's point patch (each fine point belongs to its nearest node, at most 128 per node, nodes with
+<= 5 points dropped). The best ``max_correspondences`` by fine similarity are kept for PnP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    coarse_k: int = 3
+    coarse_max_distance: float = 0.75
+    coarse_min_pairs: int = 96
+    fine_k: int = 1
+    fine_min_similarity: float = 0.75
+    max_correspondences: int = 2048
+    patch_max_points: int = 128
+    patch_min_points: int = 5
+
+
+@dataclass
+class Correspondences:
+    """Selected 2D-3D matches: fine-pixel and fine-point indices, their similarity, and the coarse pairs."""
+
+    pixel_index: np.ndarray  # (K,) int64 into the fine pixel grid (row-major)
+    point_index: np.ndarray  # (K,) int64 into the fine points
+    scores: np.ndarray  # (K,) float32, fine cosine similarity
+    coarse_img: np.ndarray  # (P,) int64 matched image patches
+    coarse_pcd: np.ndarray  # (P,) int64 matched point nodes
+    coarse_scores: np.ndarray  # (P,) float32
+
+
+def point_patches(
+    points_f: np.ndarray, nodes: np.ndarray, max_points: int = 128, min_points: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Partition fine points into node patches: each point joins its nearest node; a node keeps its
+    ``max_points`` nearest members. Returns ``index`` (N_c, max_points) int64 padded with N_f,
+    ``mask`` (N_c, max_points) bool, ``node_mask`` (N_c,) bool (False for nodes with <= min_points)."""
+    n_f, n_c = len(points_f), len(nodes)
+    index = np.full((n_c, max_points), n_f, dtype=np.int64)
+    if n_f == 0 or n_c == 0:
+        return index, np.zeros((n_c, max_points), bool), np.zeros(n_c, bool)
+    dist, owner = cKDTree(nodes).query(points_f, k=1)
+    owner = np.asarray(owner, dtype=np.int64)
+    order = np.lexsort((np.arange(n_f), dist, owner))  # by owner, then distance, then index
+    owner_sorted = owner[order]
+    starts = np.searchsorted(owner_sorted, np.arange(n_c), side="left")
+    rank = np.arange(n_f) - starts[owner_sorted]
+    keep = rank < max_points
+    index[owner_sorted[keep], rank[keep]] = order[keep]
+    mask = index < n_f
+    node_mask = mask.sum(axis=1) > min_points
+    return index, mask, node_mask
+
+
+def image_patches(height_f: int, width_f: int, ratio: int) -> np.ndarray:
+    """Fine-pixel indices of each coarse patch: (H_c*W_c, ratio*ratio) int64, both grids row-major,
+    with H_c = height_f // ratio, W_c = width_f // ratio."""
+    h_c, w_c = height_f // ratio, width_f // ratio
+    rows = np.arange(h_c)[:, None, None, None] * ratio + np.arange(ratio)[None, None, :, None]
+    cols = np.arange(w_c)[None, :, None, None] * ratio + np.arange(ratio)[None, None, None, :]
+    return (rows * width_f + cols).reshape(h_c * w_c, ratio * ratio).astype(np.int64)
+
+
+def grid_pixels(height: int, width: int, stride: float) -> np.ndarray:
+    """Input-image pixel coordinates (u, v) of the cell centres of a stride-``stride`` grid (DESIGN §3):
+    u = (j + 0.5) * stride - 0.5. Returns (height*width, 2) float64, row-major."""
+    v, u = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    uv = np.stack([u.reshape(-1), v.reshape(-1)], axis=1).astype(np.float64)
+    return (uv + 0.5) * stride - 0.5
+
+
+def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
+    """Mask of entries in both their row's and their column's top-k. sim (..., A, B) -> bool same shape.
+    Entries equal to -inf never count."""
+    a, b = sim.shape[-2], sim.shape[-1]
+    kr, kc = min(k, b), min(k, a)
+    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
+    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
+    return (sim >= row_thr) & (sim >= col_thr) & np.isfinite(sim)
+
+
+def _topk_either(sim: np.ndarray, k: int) -> np.ndarray:
+    """Mask of entries in their row's or their column's top-k (finite entries only). sim (A, B)."""
+    a, b = sim.shape
+    kr, kc = min(k, b), min(k, a)
+    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
+    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
+    return ((sim >= row_thr) | (sim >= col_thr)) & np.isfinite(sim)
+
+
+def coarse_matching(
+    img_feats_c: np.ndarray,
+    pcd_feats_c: np.ndarray,
+    img_mask: np.ndarray | None = None,
+    pcd_mask: np.ndarray | None = None,
+    *,
+    k: int = 3,
+    max_distance: float = 0.75,
+    min_pairs: int = 96,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mutual top-k patch/node pairs. Pairs are kept if their feature distance
+    sqrt(2 - 2 cos) <= ``max_distance``; when fewer pass, the ``min_pairs`` best mutual pairs are kept,
+    and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
+    Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
+    sim = np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T  # (M, N_c)
+    if img_mask is not None:
+        sim[~np.asarray(img_mask, bool)] = -np.inf
+    if pcd_mask is not None:
+        sim[:, ~np.asarray(pcd_mask, bool)] = -np.inf
+    if sim.size == 0 or not np.isfinite(sim).any():
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0, np.float32)
+    mutual = _mutual_topk(sim, k)
+    img_idx, pcd_idx = np.nonzero(mutual)
+    scores = sim[img_idx, pcd_idx]
+    order = np.argsort(-scores, kind="stable")
+    img_idx, pcd_idx, scores = img_idx[order], pcd_idx[order], scores[order]
+    dist = np.sqrt(np.maximum(2.0 - 2.0 * scores, 0.0))
+    keep = dist <= max_distance
+    if keep.sum() < min_pairs:
+        keep = np.arange(len(scores)) < min_pairs
+    img_idx, pcd_idx, scores = img_idx[keep], pcd_idx[keep], scores[keep]
+    if len(scores) < min_pairs:  # too few mutual pairs: add the best one-sided top-k pairs
+        one_sided = _topk_either(sim, k) & ~mutual
+        ei, ep = np.nonzero(one_sided)
+        es = sim[ei, ep]
+        take = np.argsort(-es, kind="stable")[: min_pairs - len(scores)]
+        img_idx = np.concatenate([img_idx, ei[take]])
+        pcd_idx = np.concatenate([pcd_idx, ep[take]])
+        scores = np.concatenate([scores, es[take]])
+    return img_idx.astype(np.int64), pcd_idx.astype(np.int64), scores.astype(np.float32)
+
+
+def fine_matching(
+    img_feats_f: np.ndarray,
+    pcd_feats_f: np.ndarray,
+    img_patch_index: np.ndarray,
+    pcd_patch_index: np.ndarray,
+    pcd_patch_mask: np.ndarray,
+    coarse_img: np.ndarray,
+    coarse_pcd: np.ndarray,
+    *,
+    img_pixel_mask: np.ndarray | None = None,
+    k: int = 1,
+    min_similarity: float = 0.75,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mutual top-k between the fine pixels of each matched patch and the points of its node.
+    img_feats_f (H_f*W_f, C), pcd_feats_f (N_f, C), img_patch_index (M, r*r), pcd_patch_index /
+    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,). Returns pixel (K,), point (K,) indices
+    and cosine scores (K,), unsorted."""
+    if len(coarse_img) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0, np.float32)
+    pix = img_patch_index[coarse_img]  # (P, R)
+    pts = pcd_patch_index[coarse_pcd]  # (P, S)
+    pts_mask = pcd_patch_mask[coarse_pcd]  # (P, S)
+    img_f = np.asarray(img_feats_f, np.float32)[pix]  # (P, R, C)
+    pcd_pad = np.concatenate(
+        [np.asarray(pcd_feats_f, np.float32), np.zeros((1, pcd_feats_f.shape[1]), np.float32)]
+    )
+    pcd_f = pcd_pad[np.minimum(pts, len(pcd_feats_f))]  # (P, S, C)
+    sim = np.einsum("prc,psc->prs", img_f, pcd_f)
+    sim[~np.broadcast_to(pts_mask[:, None, :], sim.shape)] = -np.inf
+    if img_pixel_mask is not None:
+        pm = np.asarray(img_pixel_mask, bool)[pix]  # (P, R)
+        sim[~np.broadcast_to(pm[:, :, None], sim.shape)] = -np.inf
+    mutual = _mutual_topk(sim, k) & (sim > min_similarity)
+    p, r, s = np.nonzero(mutual)
+    return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), sim[p, r, s].astype(np.float32)
+
+
+def top_correspondences(
+    pixel_index: np.ndarray, point_index: np.ndarray, scores: np.ndarray, limit: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``limit`` highest-scoring unique (pixel, point) matches, best first."""
+    if len(scores) == 0:
+        return pixel_index, point_index, scores
+    key = pixel_index.astype(np.int64) * (int(point_index.max()) + 1) + point_index
+    order = np.lexsort((np.arange(len(scores)), -scores))
+    _, first = np.unique(key[order], return_index=True)
+    order = order[np.sort(first)][:limit]
+    return pixel_index[order], point_index[order], scores[order]
+
+
+def match(
+    img_feats_c: np.ndarray,
+    pcd_feats_c: np.ndarray,
+    img_feats_f: np.ndarray,
+    pcd_feats_f: np.ndarray,
+    img_patch_index: np.ndarray,
+    pcd_patch_index: np.ndarray,
+    pcd_patch_mask: np.ndarray,
+    pcd_node_mask: np.ndarray,
+    config: MatchingConfig,
+    *,
+    img_patch_mask: np.ndarray | None = None,
+    img_pixel_mask: np.ndarray | None = None,
+) -> Correspondences:
+    """Coarse mutual top-k -> fine mutual top-k -> best ``config.max_correspondences`` (see module doc).
+    ``img_patch_mask`` (M,) / ``img_pixel_mask`` (H_f*W_f,) mask patches/pixels without valid depth when
+    depth is known (never at inference without depth)."""
+    ci, cp, cs = coarse_matching(
+        img_feats_c,
+        pcd_feats_c,
+        img_patch_mask,
+        pcd_node_mask,
+        k=config.coarse_k,
+        max_distance=config.coarse_max_distance,
+        min_pairs=config.coarse_min_pairs,
+    )
+    pi, qi, sc = fine_matching(
+        img_feats_f,
+        pcd_feats_f,
+        img_patch_index,
+        pcd_patch_index,
+        pcd_patch_mask,
+        ci,
+        cp,
+        img_pixel_mask=img_pixel_mask,
+        k=config.fine_k,
+        min_similarity=config.fine_min_similarity,
+    )
+    pi, qi, sc = top_correspondences(pi, qi, sc, config.max_correspondences)
+    return Correspondences(pi, qi, sc, ci, cp, cs)

@@ -1,0 +1,65 @@
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1]``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+from pathlib import Path
+
+from grip.errors import GripInputError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config", type=Path, help="YAML config (configs/*.yaml); with --resume the run's own"
+    )
+    parser.add_argument("--bench", type=Path, required=True, help="benchmark folder (metadata/*.jsonl)")
+    parser.add_argument("--stage", type=int, choices=(1, 2), default=1)
+    parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, logs)")
+    parser.add_argument("--resume", action="store_true", help="continue from RUN/last.safetensors")
+    parser.add_argument(
+        "--init", help="initialise from a checkpoint or run folder (stage 2: the stage-1 run)"
+    )
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)")
+    parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.config import load_config
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.stage == 2:
+        try:
+            stage2 = importlib.import_module("model.train_stage2")
+        except ModuleNotFoundError as exc:
+            raise GripInputError("--stage", "stage-2 training is not available in this build") from exc
+        return int(stage2.run(args) or 0)
+    if args.config is None and not args.resume:
+        raise GripInputError("--config", "a config is required (unless --resume)")
+    cfg = load_config(args.config) if args.config is not None else None
+    from model.train import train_stage1
+
+    if cfg is None:  # --resume without --config: the run folder has the resolved config
+        from model.config import config_from_dict
+
+        card = args.out / "last.json"
+        if not card.is_file():
+            raise GripInputError(
+                str(card), "--resume: no last checkpoint in the run folder", code="not_found"
+            )
+        cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
+    if args.max_hours is not None:
+        import dataclasses
+
+        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=args.max_hours))
+    summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
+                           max_steps=args.max_steps,
+                           quiet=args.quiet)  # fmt: skip
+    print(json.dumps(summary, indent=1))
+    return 0

@@ -1,0 +1,206 @@
+"""Model / training configuration: frozen dataclasses loaded from YAML, dumped resolved as JSON.
+
+A YAML file has the sections ``image``, ``point``, ``transformer``, ``matching``, ``loss``, ``train``,
+``pnp`` (each optional; unknown keys are an error). ``point.neighbor_limits: null`` means "calibrate on
+the training data" (the trainer fills it in and stores the resolved config in every checkpoint).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from grip.errors import GripInputError
+from grip.matching import MatchingConfig
+from grip.pyramid import PyramidConfig
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    input_height: int = 480
+    input_width: int = 640
+    grayscale: bool = False
+    strides: tuple[int, ...] = (1, 2, 4, 8)  # one ResNet level per stride; the last is the coarse grid
+    widths: tuple[int, ...] = (128, 128, 256, 512)
+    blocks: tuple[int, ...] = (1, 2, 2, 2)  # basic blocks per level
+    fine_stride: int = 1  # FPN output stride of the fine features
+    fine_dim: int = 128
+
+    @property
+    def coarse_stride(self) -> int:
+        return int(self.strides[-1])
+
+    @property
+    def coarse_hw(self) -> tuple[int, int]:
+        return self.input_height // self.coarse_stride, self.input_width // self.coarse_stride
+
+    @property
+    def fine_hw(self) -> tuple[int, int]:
+        return self.input_height // self.fine_stride, self.input_width // self.fine_stride
+
+
+@dataclass(frozen=True)
+class PointConfig:
+    num_stages: int = 3
+    base_voxel: float = 0.025
+    radius_factor: float = 2.5
+    sigma_factor: float = 2.0
+    kernel_size: int = 15
+    widths: tuple[int, ...] = (128, 256, 512)
+    fine_dim: int = 128
+    neighbor_limits: tuple[int, ...] | None = None
+    max_points: int = 200_000
+    train_points: int = 30_000  # random subset of the fragment during training
+    test_points: int | None = None  # None: all points at evaluation
+
+    def pyramid(self) -> PyramidConfig:
+        if self.neighbor_limits is None:
+            raise GripInputError("config", "point.neighbor_limits is not calibrated", field="neighbor_limits")
+        return PyramidConfig(
+            num_stages=self.num_stages,
+            base_voxel=self.base_voxel,
+            radius_factor=self.radius_factor,
+            neighbor_limits=tuple(int(x) for x in self.neighbor_limits),
+            max_points=self.max_points,
+        )
+
+
+@dataclass(frozen=True)
+class TransformerConfig:
+    d_model: int = 256
+    num_heads: int = 4
+    num_blocks: int = 3
+    num_frequencies: int = 10
+    pos_scale_3d: float = 2.0  # centred node coordinates are divided by this (metres) before the Fourier PE
+    coarse_dim: int = 256  # output width of the coarse features
+    center_features: bool = True  # subtract each modality's mean feature before the L2 normalisation
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    coarse_pos_overlap: float = 0.3
+    coarse_neg_overlap: float = 0.2
+    pos_margin: float = 0.1
+    neg_margin: float = 1.4
+    pos_optimal: float = 0.1
+    neg_optimal: float = 1.4
+    coarse_log_scale: float = 40.0
+    fine_log_scale: float = 24.0
+    fine_samples: int = 256
+    gt_radius: float = 0.0375  # ground-truth correspondence: mutual NN closer than this in 3D ...
+    gt_pixels: float = 8.0  # ... and than this many (model-input) pixels
+    neg_radius: float = 0.10
+    neg_pixels: float = 12.0
+    coarse_weight: float = 1.0
+    fine_weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 20
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    lr_decay: float = 0.95
+    grad_clip: float = 10.0
+    seed: int = 0
+    num_workers: int = 0
+    steps_per_epoch: int | None = None  # None: one pass over the training pairs
+    val_pairs: int | None = None  # None: the whole val split
+    max_hours: float | None = None  # stop (after a checkpoint) when this much wall time has passed
+    log_every: int = 10
+    save_every: int = 200  # steps between 'last' checkpoints inside an epoch
+    calibration_clouds: int = 20
+    augment: bool = True
+    aug_rotation_deg: float = 10.4
+    aug_translation_sigma: float = 0.058
+    aug_jitter: float = 0.0025
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    method: str = "score_ransac"
+    max_iterations: int = 500
+    reprojection_error: float = 8.0  # in original-image pixels
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str = "paper"
+    image: ImageConfig = field(default_factory=ImageConfig)
+    point: PointConfig = field(default_factory=PointConfig)
+    transformer: TransformerConfig = field(default_factory=TransformerConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    extra: dict[str, Any] = field(default_factory=dict)  # free-form section for later stages
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+    def with_neighbor_limits(self, limits: tuple[int, ...]) -> ModelConfig:
+        return dataclasses.replace(self, point=dataclasses.replace(self.point, neighbor_limits=tuple(limits)))
+
+
+_SECTIONS = {
+    "image": ImageConfig,
+    "point": PointConfig,
+    "transformer": TransformerConfig,
+    "matching": MatchingConfig,
+    "loss": LossConfig,
+    "train": TrainConfig,
+    "pnp": PnPConfig,
+}
+
+
+def _build(cls: type, values: dict[str, Any], source: str, section: str) -> Any:
+    if not isinstance(values, dict):
+        raise GripInputError(source, f"section {section!r} must be a mapping", field=section)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise GripInputError(source, f"unknown keys in {section!r}: {unknown}", field=section)
+    kwargs = {}
+    for key, value in values.items():
+        if isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict[str, Any], source: str = "config") -> ModelConfig:
+    """Build a ModelConfig from a plain mapping (YAML or a checkpoint's JSON)."""
+    if not isinstance(data, dict):
+        raise GripInputError(source, "config must be a mapping", field="root")
+    unknown = sorted(set(data) - set(_SECTIONS) - {"name", "extra"})
+    if unknown:
+        raise GripInputError(source, f"unknown top-level keys: {unknown}", field="root")
+    kwargs: dict[str, Any] = {"name": str(data.get("name", "custom")), "extra": dict(data.get("extra") or {})}
+    for section, cls in _SECTIONS.items():
+        kwargs[section] = _build(cls, data.get(section) or {}, source, section)
+    return ModelConfig(**kwargs)
+
+
+def load_config(path: str | Path) -> ModelConfig:
+    """Read a YAML config file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError as exc:
+        raise GripInputError(str(path), "config file not found", field="path") from exc
+    except yaml.YAMLError as exc:
+        raise GripInputError(str(path), f"invalid YAML: {exc}", field="yaml") from exc
+    cfg = config_from_dict(data or {}, str(path))
+    if "name" not in (data or {}):
+        cfg = cfg.replace(name=path.stem)
+    return cfg
+
+
+def config_to_dict(cfg: ModelConfig) -> dict[str, Any]:
+    """The resolved config as JSON-friendly data (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))

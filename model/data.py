@@ -1,0 +1,218 @@
+"""Benchmark pairs -> network inputs and training targets (NumPy; converted to tensors by the trainer).
+
+One sample = one (image, fragment) pair of ``BENCH/metadata/<split>.jsonl`` (grip.benchmark):
+
+- the image is resized to the config's input size (cv2 INTER_AREA), K scaled with
+  grip.geometry.resize_intrinsics; the sensor depth is sampled (nearest) at the fine-grid cell centres
+  for the ground truth and kept at full resolution for the metrics;
+- training: fragment augmentation (PROTOCOL §1: rotation about a random axis <= 10.4 deg around the
+  fragment centroid, translation sigma 5.8 cm per axis, jitter +-2.5 mm; the ground-truth pose is
+  compensated) and a random subset of ``point.train_points`` points; evaluation: all points
+  (or a seeded random ``point.test_points`` subset);
+- the point pyramid (grip.pyramid), the point patches and image patches (grip.matching).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from grip import geometry
+from grip.benchmark import Pair, load_pairs
+from grip.matching import grid_pixels, image_patches, point_patches
+from grip.pyramid import Pyramid, build_pyramid
+from model import targets as tg
+from model.config import ModelConfig
+
+MAX_DEPTH = 6.0
+
+
+@dataclass
+class Sample:
+    """Everything one training / evaluation step needs (NumPy)."""
+
+    scene: str
+    image_path: str
+    cloud_path: str
+    image: np.ndarray  # (3, H_in, W_in) float32 in [0, 1]
+    pyramid: Pyramid
+    eval_points: np.ndarray  # (N, 3) the fragment points fed to the network (cloud frame)
+    K: np.ndarray  # (3, 3) original-image intrinsics
+    K_input: np.ndarray  # (3, 3) model-input intrinsics
+    depth: np.ndarray  # (H_o, W_o) original sensor depth, metres
+    depth_f: np.ndarray  # (H_f, W_f) depth at the fine-grid cells
+    T_camera_from_cloud: np.ndarray  # (4, 4) ground truth (after augmentation)
+    img_patch_index: np.ndarray  # (M, r*r)
+    img_patch_mask: np.ndarray  # (M,) patch has valid depth
+    pcd_patch_index: np.ndarray  # (N_c, S)
+    pcd_patch_mask: np.ndarray  # (N_c, S)
+    pcd_node_mask: np.ndarray  # (N_c,)
+    targets: dict[str, np.ndarray] | None = None
+
+
+def augment_fragment(
+    points: np.ndarray, T_camera_from_cloud: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
+    translation_sigma: float, jitter: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Rigidly perturb the fragment and compensate the pose: returns (points' (N,3) float32, T' (4,4))."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis) + 1e-12
+    angle = np.radians(rng.uniform(-max_rotation_deg, max_rotation_deg))
+    R = geometry.axis_angle_to_matrix(axis * angle)
+    c = points.mean(axis=0).astype(np.float64)
+    t = c - R @ c + rng.normal(scale=translation_sigma, size=3)
+    T_aug = geometry.make_pose(R, t)  # new_from_old
+    moved = geometry.transform_points(T_aug, points) + rng.uniform(-jitter, jitter, size=points.shape)
+    return moved.astype(np.float32), T_camera_from_cloud @ geometry.invert_pose(T_aug)
+
+
+def subset(points: np.ndarray, count: int | None, rng: np.random.Generator) -> np.ndarray:
+    if count is None or len(points) <= count:
+        return points
+    return points[np.sort(rng.choice(len(points), count, replace=False))]
+
+
+def prepare_sample(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    cloud: np.ndarray,
+    K: np.ndarray,
+    T_camera_from_cloud: np.ndarray,
+    cfg: ModelConfig,
+    *,
+    train: bool,
+    rng: np.random.Generator,
+    scene: str = "",
+    image_path: str = "",
+    cloud_path: str = "",
+    with_targets: bool | None = None,
+) -> Sample:
+    """Build a :class:`Sample` from raw arrays. ``with_targets`` defaults to ``train``."""
+    ic, pc, tc = cfg.image, cfg.point, cfg.train
+    h_o, w_o = depth.shape
+    h_in, w_in = ic.input_height, ic.input_width
+    K_input = geometry.resize_intrinsics(K, (rgb.shape[0], rgb.shape[1]), (h_in, w_in))
+    if rgb.shape[:2] != (h_in, w_in):
+        rgb = cv2.resize(rgb, (w_in, h_in), interpolation=cv2.INTER_AREA)
+    image = np.ascontiguousarray(rgb.astype(np.float32).transpose(2, 0, 1) / 255.0)
+    cloud = np.asarray(cloud, dtype=np.float32)
+    T = np.asarray(T_camera_from_cloud, dtype=np.float64)
+    if train:
+        cloud = subset(cloud, pc.train_points, rng)
+        if tc.augment:
+            cloud, T = augment_fragment(
+                cloud, T, rng, tc.aug_rotation_deg, tc.aug_translation_sigma, tc.aug_jitter
+            )
+    else:
+        cloud = subset(cloud, pc.test_points, np.random.default_rng(0))
+    pyr = build_pyramid(cloud, pc.pyramid())
+
+    h_f, w_f = ic.fine_hw
+    s_f = ic.fine_stride
+    centres = grid_pixels(h_f, w_f, s_f)  # model-input pixels
+    orig = np.stack([(centres[:, 0] + 0.5) * w_o / w_in - 0.5, (centres[:, 1] + 0.5) * h_o / h_in - 0.5], 1)
+    depth_f = geometry.sample_depth_nearest(depth, orig).reshape(h_f, w_f).astype(np.float32)
+    ratio = ic.coarse_stride // s_f
+    img_idx = image_patches(h_f, w_f, ratio)
+    img_mask = (depth_f.reshape(-1)[img_idx] > 0).any(axis=1)
+    m = cfg.matching
+    pcd_idx, pcd_mask, node_mask = point_patches(
+        pyr.points[0], pyr.points[-1], m.patch_max_points, m.patch_min_points
+    )
+    sample = Sample(
+        scene, image_path, cloud_path, image, pyr, cloud, np.asarray(K, np.float64), K_input, depth, depth_f,
+        T,
+        img_idx, img_mask, pcd_idx, pcd_mask, node_mask,
+    )  # fmt: skip
+    if train if with_targets is None else with_targets:
+        sample.targets = compute_targets(sample, cfg, rng)
+    return sample
+
+
+def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Coarse overlaps and fine candidates (model.targets) of a sample."""
+    ic, lc = cfg.image, cfg.loss
+    s_f = ic.fine_stride
+    K_f = geometry.scale_intrinsics(sample.K_input, s_f)
+    # pixel thresholds are given in original-image pixels; the fine grid is coarser by this factor
+    px = ic.input_width / sample.depth.shape[1] / s_f
+    pts_f, nodes = sample.pyramid.points[0], sample.pyramid.points[-1]
+    owner = tg.nearest_owner(pts_f, nodes)
+    gt_pix, gt_pt = tg.fine_gt(
+        sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, lc.gt_radius, lc.gt_pixels * px
+    )
+    ratio = ic.coarse_stride // s_f
+    overlaps = tg.coarse_overlaps(
+        sample.depth_f, K_f, pts_f, owner, len(nodes), sample.T_camera_from_cloud, ratio, lc.gt_radius
+    )
+    cand = tg.fine_candidates(
+        gt_pix, gt_pt, sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, owner, sample.pcd_patch_index,
+        ratio, lc.fine_samples, lc.neg_radius, lc.neg_pixels * px, rng,
+    )  # fmt: skip
+    return {
+        "overlaps": overlaps,
+        "gt_pixel": gt_pix,
+        "gt_point": gt_pt,
+        "pixel": cand.pixel,
+        "point": cand.point,
+        "pix_cand": cand.pix_cand,
+        "pix_pos": cand.pix_pos,
+        "pix_neg": cand.pix_neg,
+        "pt_cand": cand.pt_cand,
+        "pt_pos": cand.pt_pos,
+        "pt_neg": cand.pt_neg,
+    }
+
+
+def load_pair_arrays(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rgb (H,W,3) uint8, depth (H,W) float32 metres, cloud (N,3) float32) of a benchmark pair."""
+    return pair.read_image(), pair.read_depth(max_depth=MAX_DEPTH), pair.read_cloud()
+
+
+class PairDataset:
+    """Indexable dataset over a benchmark split (usable as a torch map-style Dataset)."""
+
+    def __init__(self, bench: str | Path, split: str, cfg: ModelConfig, *, train: bool, seed: int = 0):
+        self.pairs = load_pairs(bench, split)
+        self.bench = Path(bench)
+        self.cfg = cfg
+        self.train = train
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _rel(self, p: Path) -> str:
+        try:
+            return str(p.relative_to(self.bench))
+        except ValueError:
+            return str(p)
+
+    def __getitem__(self, index: int) -> Sample:
+        pair = self.pairs[index]
+        rgb, depth, cloud = load_pair_arrays(pair)
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        return prepare_sample(
+            rgb, depth, cloud, pair.K, pair.T_camera_from_cloud, self.cfg, train=self.train, rng=rng,
+            scene=pair.scene, image_path=self._rel(pair.image), cloud_path=self._rel(pair.cloud),
+        )  # fmt: skip
+
+
+def to_numpy_inputs(sample: Sample) -> dict[str, Any]:
+    """The network inputs of a sample as NumPy arrays (the engine feeds the same to ONNX)."""
+    p = sample.pyramid
+    return {
+        "image": sample.image[None],
+        "points": p.points,
+        "neighbors": p.neighbors,
+        "subsampling": p.subsampling,
+        "upsampling": p.upsampling,
+    }

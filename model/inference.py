@@ -1,0 +1,180 @@
+"""Run a stage-1 network on a prepared sample: network -> grip.matching -> grip.pnp -> matches + pose."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from grip import metrics
+from grip.errors import GripInputError
+from grip.matching import Correspondences, grid_pixels, match
+from model.config import ModelConfig, config_from_dict
+from model.data import Sample
+from model.stage1 import Stage1Net
+
+
+@dataclass
+class Registration:
+    pixels: np.ndarray  # (K, 2) original-image pixels (u, v)
+    points: np.ndarray  # (K, 3) cloud frame
+    scores: np.ndarray  # (K,)
+    T_camera_from_cloud: np.ndarray | None  # (4, 4) or None when the pose failed
+    num_inliers: int
+    matches: Correspondences
+
+
+def torch_inputs(sample: Sample, device: torch.device | str = "cpu") -> tuple[Any, ...]:
+    """(image (1,3,H,W), points, neighbors, subsampling, upsampling) as tensors."""
+    p = sample.pyramid
+    image = torch.from_numpy(sample.image[None]).to(device)
+    pts = [torch.from_numpy(x).to(device) for x in p.points]
+    nb = [torch.from_numpy(x).to(device) for x in p.neighbors]
+    sub = [torch.from_numpy(x).to(device) for x in p.subsampling]
+    up = [torch.from_numpy(x).to(device) for x in p.upsampling]
+    return image, pts, nb, sub, up
+
+
+def fine_pixels_original(sample: Sample, cfg: ModelConfig) -> np.ndarray:
+    """Original-image (u, v) of every fine-grid cell centre: (H_f*W_f, 2)."""
+    ic = cfg.image
+    h_f, w_f = ic.fine_hw
+    c = grid_pixels(h_f, w_f, ic.fine_stride)
+    h_o, w_o = sample.depth.shape
+    return np.stack(
+        [(c[:, 0] + 0.5) * w_o / ic.input_width - 0.5, (c[:, 1] + 0.5) * h_o / ic.input_height - 0.5], 1
+    )
+
+
+def solve_pose(
+    points: np.ndarray,
+    pixels: np.ndarray,
+    K: np.ndarray,
+    scores: np.ndarray,
+    cfg: ModelConfig,
+    method: str | None,
+) -> tuple[np.ndarray | None, int]:
+    """PnP on original-image pixels -> (T_camera_from_cloud or None, number of RANSAC inliers)."""
+    if len(points) < metrics.MIN_CORRESPONDENCES:
+        return None, 0
+    from grip.pnp import solve_pnp
+
+    method = method or cfg.pnp.method
+    res = solve_pnp(
+        points.astype(np.float64), pixels.astype(np.float64), K, scores.astype(np.float64), method=method,
+        max_iterations=None if method == "opencv" else cfg.pnp.max_iterations,  # opencv: the peers' 50,000
+        reprojection_error=cfg.pnp.reprojection_error, seed=0,
+    )  # fmt: skip
+    if not res.success:
+        return None, 0
+    return np.asarray(res.T_camera_from_cloud, np.float64), int(np.sum(res.inliers))
+
+
+def features_numpy(model: Stage1Net, sample: Sample) -> tuple[np.ndarray, ...]:
+    with torch.no_grad():
+        outs = model(*torch_inputs(sample, next(model.parameters()).device))
+    return tuple(o.detach().cpu().float().numpy() for o in outs)
+
+
+def register_sample(
+    model: Stage1Net,
+    sample: Sample,
+    cfg: ModelConfig,
+    *,
+    method: str | None = None,
+    use_depth_mask: bool = True,
+) -> Registration:
+    """Network + matching + PnP on one sample. ``use_depth_mask`` masks image patches / pixels without valid
+    sensor depth (the peers' evaluation protocol; the engine has no depth and does not)."""
+    img_c, pcd_c, img_f, pcd_f = features_numpy(model, sample)
+    pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
+    m = match(
+        img_c, pcd_c, img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask,
+        sample.pcd_node_mask, cfg.matching, img_patch_mask=sample.img_patch_mask if use_depth_mask else None,
+        img_pixel_mask=pixel_mask,
+    )  # fmt: skip
+    pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
+    points = sample.pyramid.points[0][m.point_index].astype(np.float64)
+    T, n_in = solve_pose(points, pixels, sample.K, m.scores, cfg, method)
+    return Registration(pixels, points, m.scores, T, n_in, m)
+
+
+def evaluate_sample(
+    model: Stage1Net, sample: Sample, cfg: ModelConfig, *, method: str | None = None
+) -> metrics.PairResult:
+    reg = register_sample(model, sample, cfg, method=method)
+    return metrics.evaluate_pair(
+        sample.scene, sample.image_path, sample.cloud_path, reg.pixels, reg.points, sample.depth, sample.K,
+        sample.T_camera_from_cloud, reg.T_camera_from_cloud, sample.eval_points,
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
+    """CKPT may be the .safetensors file, the .json card, or a run folder (its best, else last)."""
+    p = Path(path)
+    if p.is_dir():
+        for name in ("best", "last"):
+            if (p / f"{name}.safetensors").is_file():
+                return p / f"{name}.safetensors", p / f"{name}.json"
+        raise GripInputError(
+            str(p), "no best.safetensors or last.safetensors in this folder", code="not_found"
+        )
+    if p.suffix == ".json":
+        return p.with_suffix(".safetensors"), p
+    return p, p.with_suffix(".json")
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Stage1Net, ModelConfig, dict[str, Any]]:
+    """Load a stage-1 checkpoint (safetensors weights + JSON card with the resolved config)."""
+    weights, card_path = checkpoint_paths(path)
+    if not weights.is_file():
+        raise GripInputError(str(weights), "checkpoint weights not found", code="not_found")
+    if not card_path.is_file():
+        raise GripInputError(str(card_path), "checkpoint JSON card not found", code="not_found")
+    card = json.loads(card_path.read_text())
+    cfg = config_from_dict(card["config"], str(card_path))
+    model = Stage1Net(cfg)
+    state = load_file(str(weights), device=device)
+    state = {k[len("model.") :]: v.float() for k, v in state.items() if k.startswith("model.")}
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as exc:
+        raise GripInputError(str(weights), f"weights do not fit the config: {exc}", field="weights") from None
+    if missing or unexpected:
+        raise GripInputError(str(weights), f"weights do not fit the config (missing {missing[:5]}, "
+                             f"unexpected {unexpected[:5]})", field="weights")  # fmt: skip
+    model.to(device).eval()
+    return model, cfg, card
+
+
+def replace_matching(cfg: ModelConfig, **changes: Any) -> ModelConfig:
+    return cfg.replace(matching=dataclasses.replace(cfg.matching, **changes))
+
+
+def register_arrays(
+    model: Stage1Net,
+    cfg: ModelConfig,
+    rgb: np.ndarray,
+    cloud: np.ndarray,
+    K: np.ndarray,
+    *,
+    method: str | None = None,
+    depth: np.ndarray | None = None,
+) -> Registration:
+    """Register an image (H,W,3) uint8 with a cloud (N,3) given K (3,3), no ground truth needed.
+    Without ``depth`` no patch is masked (the engine's behaviour); with it, the benchmark protocol's masks."""
+    from model.data import prepare_sample
+
+    has_depth = depth is not None
+    depth = np.zeros(rgb.shape[:2], np.float32) if depth is None else np.asarray(depth, np.float32)
+    sample = prepare_sample(
+        rgb, depth, cloud, K, np.eye(4), cfg, train=False, rng=np.random.default_rng(0), with_targets=False
+    )
+    return register_sample(model, sample, cfg, method=method, use_depth_mask=has_depth)

@@ -1,0 +1,140 @@
+"""The stage-1 network (2D3D-MATR style): ResNet-FPN + KPConv-FPN + coarse transformer.
+
+``Stage1Net.forward`` is tensor-in / tensor-out with static ranks (exportable):
+
+    image (1, 3, H, W) float in [0, 1], points / neighbors / subsampling / upsampling (lists from
+    grip.pyramid, as int64 / float32 tensors)
+    -> img_feats_c (H_c*W_c, C_c), pcd_feats_c (N_c, C_c), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f)
+
+all L2-normalised along the channel axis, grids row-major. Ground truth never enters it; the
+data-dependent selection (mutual top-k, patches, RANSAC) lives in grip.matching / grip.pnp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from model.config import ModelConfig
+from model.kpconv import KPConvFPN
+from model.resnet_fpn import ResNetFPN
+from model.transformer import CoarseTransformer, FourierEmbedding, grid_coordinates
+
+
+@dataclass
+class Stage1Features:
+    """Everything stage 2 may want: normalised outputs plus the raw transformer outputs and backbone maps."""
+
+    img_feats_c: Tensor  # (M, C_c) normalised
+    pcd_feats_c: Tensor  # (N_c, C_c) normalised
+    img_feats_f: Tensor  # (H_f*W_f, C_f) normalised
+    pcd_feats_f: Tensor  # (N_0, C_f) normalised
+    img_tokens_c: Tensor  # (M, d) transformer output (before the output projection)
+    pcd_tokens_c: Tensor  # (N_c, d)
+    img_map_c: Tensor  # (1, C_img, H_c, W_c) backbone coarse map
+    img_map_f: Tensor  # (1, C_f, H_f, W_f) backbone fine map (not normalised)
+    pcd_backbone_c: Tensor  # (N_c, C_pcd) backbone coarse features
+    pcd_backbone_f: Tensor  # (N_0, C_f) backbone fine features (not normalised)
+    img_skips: list[Tensor]  # ResNet maps per level [(1, C_l, H/s_l, W/s_l)]
+    pcd_skips: list[Tensor]  # KPConv encoder features per level [(N_l, C_l)]
+
+
+class Stage1Net(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        ic, pc, tc = config.image, config.point, config.transformer
+        self.config = config
+        self.grayscale = ic.grayscale
+        self.image_backbone = ResNetFPN(
+            1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
+        )
+        self.point_backbone = KPConvFPN(
+            pc.widths, pc.fine_dim, pc.base_voxel, pc.radius_factor, pc.sigma_factor, pc.kernel_size
+        )
+        d = tc.d_model
+        self.img_in = nn.Linear(ic.widths[-1], d)
+        self.pcd_in = nn.Linear(pc.widths[-1], d)
+        self.img_pos = FourierEmbedding(2, d, tc.num_frequencies)
+        self.pcd_pos = FourierEmbedding(3, d, tc.num_frequencies)
+        self.transformer = CoarseTransformer(d, tc.num_heads, tc.num_blocks)
+        self.img_out = nn.Linear(d, tc.coarse_dim)
+        self.pcd_out = nn.Linear(d, tc.coarse_dim)
+        self.pos_scale_3d = float(tc.pos_scale_3d)
+        self.center_features = bool(tc.center_features)
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+
+    def normalize_image(self, image: Tensor) -> Tensor:
+        """(1, 3, H, W) in [0, 1] -> network input (mean-subtracted grayscale or standardised RGB)."""
+        if self.grayscale:
+            gray = (image * torch.tensor([0.299, 0.587, 0.114], device=image.device).view(1, 3, 1, 1)).sum(
+                1, True
+            )
+            return gray - gray.mean()
+        return (image - self.mean) / self.std
+
+    def unit(self, x: Tensor) -> Tensor:
+        """(N, C) -> L2-normalised rows; with ``center_features`` the mean of the normalised rows is
+        subtracted before the final normalisation, so a component shared by all patches / points (the easy
+        way to pull positives together before the negatives push back, which collapsed training) cannot
+        carry the match."""
+        if self.center_features:
+            # normalise first so that no single row can carry the mean (a few rows of large norm did,
+            # letting all the others collapse), then centre and normalise again
+            x = F.normalize(x, dim=1)
+            x = x - x.mean(dim=0, keepdim=True)
+        return F.normalize(x, dim=1)
+
+    def features(
+        self,
+        image: Tensor,
+        points: list[Tensor],
+        neighbors: list[Tensor],
+        subsampling: list[Tensor],
+        upsampling: list[Tensor],
+    ) -> Stage1Features:
+        img_skips = self.image_backbone.encode(self.normalize_image(image))
+        img_map_c, img_map_f = img_skips[-1], self.image_backbone.decode(img_skips)
+        pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
+        pcd_c, pcd_f = pcd_skips[-1], self.point_backbone.decode(pcd_skips, upsampling)
+        _, _, h_c, w_c = img_map_c.shape
+        img_tok = self.img_in(img_map_c.flatten(2).squeeze(0).transpose(0, 1))  # (M, d)
+        pcd_tok = self.pcd_in(pcd_c)  # (N_c, d)
+        nodes = points[-1]
+        centred = (nodes - nodes.mean(dim=0, keepdim=True)) / self.pos_scale_3d
+        img_pos = self.img_pos(grid_coordinates(h_c, w_c, image.device).to(img_tok.dtype))
+        pcd_pos = self.pcd_pos(centred)
+        img_tok, pcd_tok = self.transformer(img_tok, pcd_tok, img_pos, pcd_pos)
+        img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)
+        return Stage1Features(
+            img_feats_c=self.unit(self.img_out(img_tok)),
+            pcd_feats_c=self.unit(self.pcd_out(pcd_tok)),
+            img_feats_f=self.unit(img_feats_f),
+            pcd_feats_f=self.unit(pcd_f),
+            img_tokens_c=img_tok,
+            pcd_tokens_c=pcd_tok,
+            img_map_c=img_map_c,
+            img_map_f=img_map_f,
+            pcd_backbone_c=pcd_c,
+            pcd_backbone_f=pcd_f,
+            img_skips=img_skips,
+            pcd_skips=pcd_skips,
+        )
+
+    def forward(
+        self,
+        image: Tensor,
+        points: list[Tensor],
+        neighbors: list[Tensor],
+        subsampling: list[Tensor],
+        upsampling: list[Tensor],
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        f = self.features(image, points, neighbors, subsampling, upsampling)
+        return f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

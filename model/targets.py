@@ -1,0 +1,168 @@
+"""Ground truth for the stage-1/2 losses, in NumPy (computed in the data loader, never inside forward).
+
+Grids: the fine grid (H_f, W_f) and the coarse grid (H_c, W_c) are the model-input image downsampled by
+their strides; ``K_f`` is the fine-grid intrinsics (DESIGN §3 convention), ``depth_f`` the sensor depth
+sampled at the fine-grid cell centres (nearest), 0 = invalid. Pixel thresholds are in fine-grid pixels.
+
+- fine ground truth: mutual nearest neighbours (grip.gt, PROTOCOL §2) between the back-projected fine
+  pixels and the level-0 points moved by the ground-truth pose;
+- coarse overlaps (M, N_c), **ours**: the larger of the image-side and point-side overlap fractions
+  (see :func:`coarse_overlaps`; each level-0 point belongs to its nearest node).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from grip import geometry
+from grip.gt import gt_correspondences
+
+
+@dataclass
+class FineCandidates:
+    """Per sampled ground-truth pair: candidate columns for the pixel anchor and for the point anchor."""
+
+    pixel: np.ndarray  # (S,) fine pixel index of each anchor
+    point: np.ndarray  # (S,) level-0 point index of each anchor
+    pix_cand: np.ndarray  # (S, A) candidate points for the pixel anchor (pad = N_0)
+    pix_pos: np.ndarray  # (S, A) bool
+    pix_neg: np.ndarray  # (S, A) bool
+    pt_cand: np.ndarray  # (S, B) candidate pixels for the point anchor (pad = H_f*W_f)
+    pt_pos: np.ndarray  # (S, B) bool
+    pt_neg: np.ndarray  # (S, B) bool
+
+
+def fine_gt(
+    depth_f: np.ndarray, K_f: np.ndarray, points_f: np.ndarray, T_camera_from_cloud: np.ndarray,
+    radius: float, pixels: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Ground-truth (fine pixel index (C,), point index (C,)) pairs (PROTOCOL §2 on the fine grid)."""
+    corr = gt_correspondences(depth_f, K_f, points_f, T_camera_from_cloud, radius_3d=radius, radius_2d=pixels)
+    return corr.pixel_index.astype(np.int64), corr.point_index.astype(np.int64)
+
+
+def nearest_owner(points_f: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """Index of the nearest node of each fine point (N_0,) int64."""
+    return np.asarray(cKDTree(nodes).query(points_f, k=1)[1], dtype=np.int64)
+
+
+def coarse_overlaps(
+    depth_f: np.ndarray,
+    K_f: np.ndarray,
+    points_f: np.ndarray,
+    owner: np.ndarray,
+    num_nodes: int,
+    T_camera_from_cloud: np.ndarray,
+    ratio: int,
+    radius: float,
+) -> np.ndarray:
+    """(M, N_c) float32 patch/node overlaps, M = (H_f/ratio) * (W_f/ratio); the larger of
+    - image side: the fraction of patch i's fine pixels whose back-projected point has its nearest
+      level-0 point (within ``radius``) in node j;
+    - point side: the fraction of node j's points that project into patch i onto a pixel whose
+      back-projected point lies within ``radius``."""
+    h_f, w_f = depth_f.shape
+    h_c, w_c = h_f // ratio, w_f // ratio
+    m = h_c * w_c
+    out = np.zeros((m, num_nodes), dtype=np.float32)
+    pix_cam, pix_uv = geometry.backproject_depth(depth_f, K_f)
+    if len(pix_cam) == 0 or len(points_f) == 0:
+        return out
+    pts_cam = geometry.transform_points(T_camera_from_cloud, points_f)
+    dist, nn = cKDTree(pts_cam).query(pix_cam, k=1, distance_upper_bound=radius)
+    ok = np.isfinite(dist) & (pix_uv[:, 0] < w_c * ratio) & (pix_uv[:, 1] < h_c * ratio)
+    patch = (pix_uv[ok, 1] // ratio) * w_c + pix_uv[ok, 0] // ratio
+    img_side = np.bincount(patch * num_nodes + owner[nn[ok]], minlength=out.size).astype(np.float32)
+    img_side = img_side.reshape(out.shape) / float(ratio * ratio)
+    # point side
+    uv, z = geometry.project(pts_cam, K_f)
+    with np.errstate(invalid="ignore"):
+        u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+    inside = (
+        np.isfinite(u)
+        & np.isfinite(v)
+        & (z > 0)
+        & (u >= 0)
+        & (u < w_c * ratio)
+        & (v >= 0)
+        & (v < h_c * ratio)
+    )
+    idx = np.nonzero(inside)[0]
+    ui, vi = u[idx].astype(np.int64), v[idx].astype(np.int64)
+    zd = depth_f[vi, ui].astype(np.float64)
+    back = geometry.backproject_pixels(np.stack([ui, vi], 1).astype(np.float64), zd, K_f)
+    close = (zd > 0) & (np.linalg.norm(back - pts_cam[idx], axis=1) < radius)
+    idx, ui, vi = idx[close], ui[close], vi[close]
+    patch_p = (vi // ratio) * w_c + ui // ratio
+    pcd_side = np.bincount(patch_p * num_nodes + owner[idx], minlength=out.size).astype(np.float32)
+    owned = np.maximum(np.bincount(owner, minlength=num_nodes), 1).astype(np.float32)
+    pcd_side = pcd_side.reshape(out.shape) / owned[None, :]
+    return np.maximum(img_side, pcd_side)
+
+
+def _window_pixels(pixel: np.ndarray, w_f: int, h_f: int, ratio: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fine pixels of the 3x3 coarse patches around each pixel's patch: (S, 9 r^2) indices, pad = H_f*W_f."""
+    pr, pc = (pixel // w_f) // ratio, (pixel % w_f) // ratio
+    offs = np.arange(-ratio, 2 * ratio)
+    rows = pr[:, None, None] * ratio + offs[None, :, None]  # (S, 3r, 1)
+    cols = pc[:, None, None] * ratio + offs[None, None, :]  # (S, 1, 3r)
+    valid = (rows >= 0) & (rows < h_f) & (cols >= 0) & (cols < w_f)
+    idx = np.where(valid, rows * w_f + cols, h_f * w_f).reshape(len(pixel), -1)
+    return idx.astype(np.int64), valid.reshape(len(pixel), -1)
+
+
+def fine_candidates(
+    gt_pixel: np.ndarray,
+    gt_point: np.ndarray,
+    depth_f: np.ndarray,
+    K_f: np.ndarray,
+    points_f: np.ndarray,
+    T_camera_from_cloud: np.ndarray,
+    owner: np.ndarray,
+    pcd_patch_index: np.ndarray,
+    ratio: int,
+    num_samples: int,
+    neg_radius: float,
+    neg_pixels: float,
+    rng: np.random.Generator,
+) -> FineCandidates:
+    """Sample <= ``num_samples`` ground-truth pairs; candidates of a pixel anchor = its partner + the points
+    of the partner's node patch; of a point anchor = the fine pixels in the 3x3 coarse patches around its
+    partner. Negatives: farther than ``neg_radius`` in 3D (pixels with depth) or ``neg_pixels`` in 2D."""
+    h_f, w_f = depth_f.shape
+    n_pts = len(points_f)
+    sel = rng.permutation(len(gt_pixel))[:num_samples]
+    pixel, point = gt_pixel[sel], gt_point[sel]
+    pts_cam = geometry.transform_points(T_camera_from_cloud, points_f)
+    uv_pts, z_pts = geometry.project(pts_cam, K_f)
+    v, u = np.divmod(np.arange(h_f * w_f), w_f)
+    uv_pix = np.stack([u, v], 1).astype(np.float64)
+    z_pix = depth_f.reshape(-1).astype(np.float64)
+    pix_cam = geometry.backproject_pixels(uv_pix, z_pix, K_f)
+
+    def negatives(pix: np.ndarray, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        pix_s = np.minimum(pix, h_f * w_f - 1)
+        pts_s = np.minimum(pts, n_pts - 1)
+        d3 = np.linalg.norm(pix_cam[pix_s] - pts_cam[pts_s], axis=-1)
+        d2 = np.linalg.norm(uv_pix[pix_s] - uv_pts[pts_s], axis=-1)
+        d2 = np.where(np.isfinite(d2) & (z_pts[pts_s] > 0), d2, np.inf)
+        far3 = (d3 > neg_radius) & (z_pix[pix_s] > 0)
+        return valid & (far3 | ~(d2 <= neg_pixels))
+
+    patch_pts = pcd_patch_index[owner[point]]  # (S, P)
+    pix_cand = np.concatenate([point[:, None], patch_pts], axis=1)
+    pix_valid = pix_cand < n_pts
+    pix_pos = np.zeros_like(pix_valid)
+    pix_pos[:, 0] = True
+    dup = pix_cand == point[:, None]
+    dup[:, 0] = False
+    pix_valid &= ~dup
+    pix_neg = negatives(np.broadcast_to(pixel[:, None], pix_cand.shape), pix_cand, pix_valid)
+
+    pt_cand, pt_valid = _window_pixels(pixel, w_f, h_f, ratio)
+    pt_pos = pt_cand == pixel[:, None]
+    pt_neg = negatives(pt_cand, np.broadcast_to(point[:, None], pt_cand.shape), pt_valid) & ~pt_pos
+    return FineCandidates(pixel, point, pix_cand, pix_pos, pix_neg, pt_cand, pt_pos, pt_neg)

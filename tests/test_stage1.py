@@ -1,0 +1,212 @@
+"""Stage-1 network parts, targets, losses, data preparation (tiny config, hand-made data)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from grip import geometry, metrics  # noqa: E402
+from grip.matching import grid_pixels  # noqa: E402
+from model.config import LossConfig, config_from_dict, config_to_dict, load_config  # noqa: E402
+from model.data import augment_fragment, prepare_sample  # noqa: E402
+from model.inference import fine_pixels_original, torch_inputs  # noqa: E402
+from model.kpconv import KPConv, gather_padded  # noqa: E402
+from model.losses import coarse_circle_loss, fine_circle_loss  # noqa: E402
+from model.stage1 import Stage1Net  # noqa: E402
+from model.toydata import toy_pair  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.torch
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors: one intra-op thread is faster, and much faster on a busy 2-core machine."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(ROOT / "configs" / "tiny.yaml")
+
+
+@pytest.fixture(scope="module")
+def sample(cfg):
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
+    return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
+
+
+def test_configs_load_and_roundtrip():
+    for name in ("tiny", "cpu-small", "paper"):
+        c = load_config(ROOT / "configs" / f"{name}.yaml")
+        assert c.name == name
+        assert config_from_dict(config_to_dict(c)) == c
+        assert c.image.input_height % c.image.coarse_stride == 0
+    paper = load_config(ROOT / "configs" / "paper.yaml")
+    assert paper.point.widths == (128, 256, 512) and paper.image.widths == (128, 128, 256, 512)
+    assert (paper.image.input_height, paper.image.input_width) == (480, 640)
+
+
+def test_network_shapes_and_normalisation(cfg, sample):
+    torch.manual_seed(0)
+    net = Stage1Net(cfg).eval()
+    with torch.no_grad():
+        img_c, pcd_c, img_f, pcd_f = net(*torch_inputs(sample))
+    h_c, w_c = cfg.image.coarse_hw
+    h_f, w_f = cfg.image.fine_hw
+    pts = sample.pyramid.points
+    assert img_c.shape == (h_c * w_c, cfg.transformer.coarse_dim)
+    assert pcd_c.shape == (len(pts[-1]), cfg.transformer.coarse_dim)
+    assert img_f.shape == (h_f * w_f, cfg.image.fine_dim)
+    assert pcd_f.shape == (len(pts[0]), cfg.point.fine_dim)
+    for t in (img_c, pcd_c, img_f, pcd_f):
+        np.testing.assert_allclose(t.norm(dim=1).numpy(), 1.0, atol=1e-5)
+
+
+def test_kpconv_ignores_padding():
+    torch.manual_seed(0)
+    conv = KPConv(4, 6, 15, radius=0.25, sigma=0.2)
+    s_pts = torch.rand(30, 3)
+    s_feats = torch.rand(30, 4)
+    q = s_pts[:5]
+    nb = torch.stack([torch.randperm(30)[:8] for _ in range(5)])
+    padded = torch.cat([nb, torch.full((5, 4), 30)], dim=1)
+    torch.testing.assert_close(conv(q, s_pts, s_feats, nb), conv(q, s_pts, s_feats, padded))
+    g = gather_padded(s_feats, padded)
+    assert g.shape == (5, 12, 4) and torch.all(g[:, 8:] == 0)
+
+
+def test_ground_truth_is_consistent_with_the_metrics(cfg, sample):
+    """Ground-truth pairs mapped to original pixels are all IR inliers; overlaps have positives only for
+    patches with depth, and the fine candidates mark the partner as the only positive."""
+    t = sample.targets
+    assert len(t["gt_pixel"]) > 50
+    w_f = cfg.image.fine_hw[1]
+    pix_f = np.stack([t["gt_pixel"] % w_f, t["gt_pixel"] // w_f], 1)  # integer fine-grid pixels
+    K_f = geometry.scale_intrinsics(sample.K_input, cfg.image.fine_stride)
+    pts = sample.pyramid.points[0][t["gt_point"]]
+    assert metrics.inlier_ratio(pix_f, pts, sample.depth_f, K_f, sample.T_camera_from_cloud) == 1.0
+    ov = t["overlaps"]
+    assert ov.shape == (len(sample.img_patch_mask), len(sample.pyramid.points[-1]))
+    assert ov.max() <= 1.0 + 1e-6 and (ov > 0.3).sum() > 10
+    assert not (ov[~sample.img_patch_mask] > 0).any()
+    assert t["pix_pos"].sum(1).tolist() == [1] * len(t["pixel"])
+    assert not (t["pix_pos"] & t["pix_neg"]).any() and not (t["pt_pos"] & t["pt_neg"]).any()
+    assert t["pt_pos"].sum(1).max() == 1
+
+
+def test_augmentation_compensates_the_pose():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (100, 3)).astype(np.float32)
+    T = geometry.make_pose(geometry.axis_angle_to_matrix(np.array([0.1, 0.2, 0.3])), np.array([0.5, 0, 2]))
+    moved, T2 = augment_fragment(pts, T, rng, 10.4, 0.058, 0.0)
+    np.testing.assert_allclose(
+        geometry.transform_points(T2, moved), geometry.transform_points(T, pts), atol=1e-5
+    )
+    assert np.abs(moved - pts).max() > 1e-3
+
+
+def test_fine_pixels_follow_the_pixel_convention(cfg, sample):
+    """A fine cell maps to the original-image pixel its centre covers (DESIGN §3)."""
+    uv = fine_pixels_original(sample, cfg)
+    h_o, w_o = sample.depth.shape
+    s = w_o / cfg.image.input_width * cfg.image.fine_stride
+    np.testing.assert_allclose(
+        uv[: cfg.image.fine_hw[1], 0], (np.arange(cfg.image.fine_hw[1]) + 0.5) * s - 0.5
+    )
+    np.testing.assert_allclose(grid_pixels(1, 2, 1.0), [[0, 0], [1, 0]])
+
+
+def _unit(x):
+    return torch.nn.functional.normalize(x, dim=1)
+
+
+def test_coarse_circle_loss_prefers_aligned_features():
+    cfg = LossConfig()
+    torch.manual_seed(0)
+    base = _unit(torch.randn(6, 16))
+    overlaps = torch.eye(6) * 0.8
+    mask = torch.ones(6, dtype=torch.bool)
+    aligned = coarse_circle_loss(base, base.clone(), overlaps, mask, mask, cfg)
+    shuffled = coarse_circle_loss(base, base[[1, 2, 3, 4, 5, 0]], overlaps, mask, mask, cfg)
+    assert aligned < 0.5 * shuffled
+    # masked patches / nodes do not take part: corrupting them changes nothing
+    img_mask = mask.clone()
+    img_mask[0] = False
+    corrupted = base.clone()
+    corrupted[0] = -corrupted[0]
+    a = coarse_circle_loss(base, base, overlaps, img_mask, mask, cfg)
+    b = coarse_circle_loss(corrupted, base, overlaps, img_mask, mask, cfg)
+    torch.testing.assert_close(a, b)
+    # no positive anywhere -> zero loss, still differentiable
+    x = base.clone().requires_grad_(True)
+    z = coarse_circle_loss(x, base, torch.zeros(6, 6), mask, mask, cfg)
+    z.backward()
+    assert float(z) == 0.0
+
+
+def test_fine_circle_loss_prefers_matching_features():
+    cfg = LossConfig()
+    torch.manual_seed(1)
+    img = _unit(torch.randn(10, 8))
+    pcd_good = img.clone()
+    pcd_bad = _unit(torch.randn(10, 8))
+    pixel = torch.arange(4)
+    point = torch.arange(4)
+    cand = torch.stack([torch.tensor([i, (i + 1) % 10, (i + 2) % 10, 10]) for i in range(4)])  # pad = 10
+    pos = torch.zeros(4, 4, dtype=torch.bool)
+    pos[:, 0] = True
+    neg = torch.zeros(4, 4, dtype=torch.bool)
+    neg[:, 1:3] = True
+    args = (pixel, point, cand, pos, neg, cand, pos, neg, cfg)
+    good = fine_circle_loss(img, pcd_good, *args)
+    bad = fine_circle_loss(img, pcd_bad, *args)
+    assert good < bad
+
+
+@pytest.mark.slow
+def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path):
+    """The dynamo exporter with dynamic point counts; onnxruntime matches torch on another cloud."""
+    ort = pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    net = Stage1Net(cfg).eval()
+    n = [torch.export.Dim(f"n{i}", min=4) for i in range(cfg.point.num_stages)]
+    L = cfg.point.num_stages
+    dyn = ({}, [{0: d} for d in n], [{0: d} for d in n], [{0: n[i + 1]} for i in range(L - 1)],
+           [{0: n[i]} for i in range(L - 1)])  # fmt: skip
+    prog = torch.onnx.export(net, torch_inputs(sample), dynamo=True, dynamic_shapes=dyn)
+    path = tmp_path / "stage1.onnx"
+    prog.save(str(path))
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=5)
+    other = prepare_sample(rgb, depth, cloud[::2], K, T, cfg, train=False, rng=np.random.default_rng(1))
+    assert len(other.pyramid.points[0]) != len(sample.pyramid.points[0])
+    inputs = torch_inputs(other)
+    with torch.no_grad():
+        ref = [t.numpy() for t in net(*inputs)]
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    flat = [inputs[0]] + [t for group in inputs[1:] for t in group]
+    feed = {i.name: t.numpy() for i, t in zip(sess.get_inputs(), flat)}
+    outs = sess.run(None, feed)
+    for a, b in zip(outs, ref):
+        assert a.shape == b.shape
+        assert np.abs(a - b).max() <= 1e-4 * max(1.0, np.abs(b).max())
+
+
+def test_output_features_ignore_a_shared_component(cfg):
+    """center_features: rows that share one direction (plus small differences) come out spread, not collapsed,
+    and one row of huge norm cannot carry the mean (both were how training collapsed)."""
+    net = Stage1Net(cfg)
+    torch.manual_seed(0)
+    x = torch.randn(1, 16) + 0.01 * torch.randn(200, 16)
+    out = net.unit(x)
+    assert out.norm(dim=1).allclose(torch.ones(200), atol=1e-5)
+    assert float((out @ out.T).mean()) < 0.05  # raw rows: cosine ~1
+    y = torch.randn(200, 16)
+    scaled = y.clone()
+    scaled[0] *= 1000.0
+    torch.testing.assert_close(net.unit(y), net.unit(scaled), atol=1e-5, rtol=1e-5)

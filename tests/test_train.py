@@ -1,0 +1,161 @@
+"""Training: a tiny-config overfit whose loss falls, and the train / resume / eval commands end to end."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from grip.cli import main  # noqa: E402
+from model.config import load_config  # noqa: E402
+from model.data import prepare_sample  # noqa: E402
+from model.inference import torch_inputs  # noqa: E402
+from model.stage1 import Stage1Net  # noqa: E402
+from model.toydata import toy_pair, write_toy_bench  # noqa: E402
+from model.train import Stage1Training, target_tensors  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "tiny.yaml"
+pytestmark = pytest.mark.torch
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors: one intra-op thread is faster, and much faster on a busy 2-core machine."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_tiny_overfit_loss_falls():
+    torch.manual_seed(0)
+    cfg = load_config(TINY)
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
+    sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
+    wrapper = Stage1Training(Stage1Net(cfg))
+    opt = torch.optim.Adam(wrapper.parameters(), lr=1e-3)
+    inputs, targets = torch_inputs(sample), target_tensors(sample)
+    history = []
+    for _ in range(40):
+        out = wrapper(inputs, targets)
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        history.append({k: float(v.detach()) for k, v in out.items()})
+    first, last = history[0], history[-5:]
+    assert np.mean([h["loss"] for h in last]) < 0.6 * first["loss"]
+    assert np.mean([h["coarse"] for h in last]) < first["coarse"]
+    assert np.mean([h["fine"] for h in last]) < first["fine"]
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    return write_toy_bench(tmp_path_factory.mktemp("bench"), {"train": 2, "val": 1, "test": 2}, 128, 160)
+
+
+def test_train_resume_eval_commands(bench, tmp_path):
+    run = tmp_path / "run"
+    args = [
+        "train",
+        "--config",
+        str(TINY),
+        "--bench",
+        str(bench),
+        "--stage",
+        "1",
+        "--out",
+        str(run),
+        "--quiet",
+    ]
+    assert main([*args, "--max-steps", "3"]) == 0
+    card = json.loads((run / "last.json").read_text())
+    assert card["step"] == 3 and card["epoch"] == 0 and card["epoch_step"] == 3
+    assert card["config"]["point"]["neighbor_limits"] == [24, 24]
+    assert (run / "best.safetensors").is_file() and (run / "log.csv").is_file()
+    rows = (run / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("step,epoch,loss") and len(rows) == 4
+    from safetensors.torch import load_file
+
+    assert any(k.startswith("optim.") for k in load_file(str(run / "last.safetensors")))
+    assert main([*args, "--resume", "--max-steps", "6"]) == 0
+    card = json.loads((run / "last.json").read_text())
+    assert card["step"] == 6 and card["epoch"] == 1 and card["epoch_step"] == 2
+    assert len((run / "log.csv").read_text().splitlines()) == 7  # appended, not restarted
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert set(res) >= {"mean", "scenes", "rr_curve", "pairs", "config"}
+    assert set(res["mean"]) >= {"IR", "FMR", "RR", "RRE", "RTE"}
+    assert len(res["pairs"]) == 2 and set(res["scenes"]) == {"toy-a", "toy-b"}
+    assert list(res["rr_curve"]) == [str(t) for t in range(2, 11)]
+    # two shards merged give the same table as one run
+    from model.commands_eval import merge
+
+    shards = []
+    for i in range(2):
+        shards.append(tmp_path / f"shard{i}.json")
+        ev = [
+            "eval",
+            "--checkpoint",
+            str(run),
+            "--bench",
+            str(bench),
+            "--shard",
+            f"{i}/2",
+            "--json",
+            str(shards[-1]),
+        ]
+        assert main(ev) == 0
+    merged = merge(tmp_path / "merged.json", shards)
+    assert merged["mean"] == res["mean"] and len(merged["pairs"]) == 2
+    # the published half-precision card loads and gives nearly the same features
+    from model.inference import load_checkpoint
+    from model.publish import publish
+
+    publish(run, tmp_path / "pub" / "tiny", half=True)
+    full, cfg, _ = load_checkpoint(run)  # the run folder: its best checkpoint, as published
+    half, _, card = load_checkpoint(tmp_path / "pub" / "tiny.safetensors")
+    assert card["dtype"] == "float16" and len(card["sha256"]) == 64
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
+    sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))
+    with torch.no_grad():
+        a = full(*torch_inputs(sample))
+        b = half(*torch_inputs(sample))
+    for x, y in zip(a, b):
+        assert float((x - y).abs().max()) < 0.05
+    # registration without ground truth or depth (what `grip register --checkpoint` runs)
+    from model.inference import register_arrays
+
+    reg = register_arrays(full, cfg, rgb, cloud, K)
+    assert reg.pixels.shape == (len(reg.scores), 2) and reg.points.shape == (len(reg.scores), 3)
+    assert len(reg.scores) > 0 and np.all(np.diff(reg.scores) <= 0)
+
+
+def test_calibration_fills_neighbor_limits(bench, tmp_path):
+    cfg_path = tmp_path / "cfg.yaml"
+    cfg_path.write_text(TINY.read_text().replace("neighbor_limits: [24, 24]", "neighbor_limits: null"))
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(cfg_path), "--bench", str(bench), "--out", str(run), "--quiet",
+                 "--max-steps", "1"]) == 0  # fmt: skip
+    limits = json.loads((run / "config.json").read_text())["point"]["neighbor_limits"]
+    assert len(limits) == 2 and all(isinstance(x, int) and x > 1 for x in limits)
+
+
+@pytest.mark.slow
+def test_ddp_two_processes(bench, tmp_path):
+    run = tmp_path / "ddp"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+           "-m", "grip.cli", "train", "--config", str(TINY), "--bench", str(bench), "--out", str(run),
+           "--quiet", "--max-steps", "2"]  # fmt: skip
+    res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
+    card = json.loads((run / "last.json").read_text())
+    assert card["step"] == 2
+    assert "world 2" in res.stderr

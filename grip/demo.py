@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _register_first_pair(bench: Path, checkpoint: Path) -> None:
-    """Run the shipped stage-1 checkpoint on the first test pair (needs torch; skipped without it)."""
+    """Run a shipped stage-1 checkpoint on the first test pair (needs torch; skipped without it)."""
     try:
-        from model.inference import load_checkpoint, register_pair  # noqa: PLC0415
+        from model.inference import load_checkpoint, register_arrays
     except ModuleNotFoundError as exc:
         print(f"[demo] skipping registration: {exc.name} is not installed (pip install -e '.[train]')")
         return
@@ -35,17 +35,18 @@ def _register_first_pair(bench: Path, checkpoint: Path) -> None:
         print("[demo] no test pairs to register")
         return
     pair = pairs[0]
-    net = load_checkpoint(checkpoint)
-    out = register_pair(net, pair)
-    T_gt = pair.T_camera_from_cloud
-    T = out["T_camera_from_cloud"]
-    cloud = pair.load_cloud()
-    print(f"[demo] registered {pair.image} against {pair.cloud}:")
-    print(f"       {out['num_correspondences']} correspondences, success={out['success']}")
+    net, cfg, _ = load_checkpoint(checkpoint)
+    cloud = pair.read_cloud()
+    reg = register_arrays(net, cfg, pair.read_image(), cloud, pair.K)
+    print(f"[demo] registered {pair.image.name} against {pair.cloud.name}: {len(reg.pixels)} correspondences")
+    if reg.T_camera_from_cloud is None:
+        print("       the pose estimate failed (too few consistent correspondences)")
+        return
+    T_gt, T = pair.T_camera_from_cloud, reg.T_camera_from_cloud
     print(
         f"       rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, "
         f"translation error {np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, "
-        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm"
+        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm, inliers {reg.num_inliers}"
     )
 
 
@@ -71,9 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] 2/4 contact sheet (colour, depth, trajectory) -> {sheet}")
     print(f"[demo] 3/4 building the benchmark -> {bench}")
     summary = prepare_benchmark("7scenes", data, bench, min_overlap=0.3, val=False, overwrite=True)
-    print(f"       pairs per split: {summary.get('pairs')}")
-    ckpt = ROOT / "weights" / "stage1-cpu-small.safetensors"
-    if ckpt.is_file():
+    print("       pairs per split: " + ", ".join(f"{k} {v['pairs']}" for k, v in summary["splits"].items()))
+    shipped = sorted((ROOT / "weights").glob("stage1*.safetensors"))
+    if shipped:
+        ckpt = shipped[0]
         print(f"[demo] 4/4 registering a test pair with {ckpt.relative_to(ROOT)}")
         _register_first_pair(bench, ckpt)
     else:

@@ -40,9 +40,20 @@ train:
   lr_decay: 0.95
   weight_decay: 0.000001
   grad_clip: 10.0
-  steps_per_epoch: null   # one pass over the training pairs
+  steps_per_epoch: 400    # validate every 400 pairs (lr x lr_decay each time)
   val_pairs: 24
   max_hours: 1.0
   log_every: 10
   save_every: 100
   num_workers: 1
+stage2:
+  gaussian_dim: 64
+  d_model: 128
+  num_heads: 4
+  depth: 2            # one plain + one shifted-window layer
+  window: 8           # 30x40 coarse grid -> padded to 32x40, 4x5 windows
+  num_frequencies: 10
+  fusion_dim: 128
+  t0_source: cached   # the frozen stage 1's pose per training pair
+  t0_rotation_deg: 10.0
+  t0_translation: 0.2

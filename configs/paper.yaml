@@ -54,3 +54,17 @@ pnp:
   method: score_ransac
   max_iterations: 500
   reprojection_error: 8.0
+# PROTOCOL §6: C_Gs = 128, PAIT window 32 (the paper's grid is 34x45; ours is 60x80 at 480x640 -> 2x3
+# windows after padding to 64x96). PROTOCOL gives no PAIT depth: 2 = one plain + one shifted layer.
+stage2:
+  gaussian_dim: 128
+  d_model: 256
+  num_heads: 4
+  depth: 2
+  window: 32
+  num_frequencies: 10
+  fusion_dim: 256
+  renderer: splat
+  use_pait: true
+  hierarchical_decoder: true
+  t0_source: cached   # PROTOCOL §6: stage 2 trains with stage 1 frozen and T0 from stage 1

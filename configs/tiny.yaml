@@ -38,3 +38,14 @@ train:
   log_every: 1
   save_every: 0
   calibration_clouds: 2
+stage2:
+  gaussian_dim: 16
+  d_model: 32
+  num_heads: 2
+  depth: 2            # one plain + one shifted-window layer
+  window: 4           # 8x10 coarse grid -> padded to 8x12, 2x3 windows
+  num_frequencies: 4
+  fusion_dim: 32
+  t0_source: perturbed
+  t0_rotation_deg: 10.0
+  t0_translation: 0.2

@@ -3,6 +3,7 @@
 A YAML file has the sections ``image``, ``point``, ``transformer``, ``matching``, ``loss``, ``train``,
 ``pnp`` (each optional; unknown keys are an error). ``point.neighbor_limits: null`` means "calibrate on
 the training data" (the trainer fills it in and stores the resolved config in every checkpoint).
+The optional ``stage2`` section configures the GRIP refinement (model.stage2, model.train_stage2).
 """
 
 from __future__ import annotations
@@ -129,6 +130,51 @@ class PnPConfig:
 
 
 @dataclass(frozen=True)
+class Stage2Config:
+    """GRIP refinement (stage 2): primitive heads, renderer, PAIT, fusion, decoders, T0 for training."""
+
+    gaussian_dim: int = 128  # C_Gs: width of the splatted primitive features
+    d_model: int = 256  # PAIT shared width
+    num_heads: int = 4
+    depth: int = 2  # PAIT layers; odd layers (1, 3, ...) use the shifted window partition
+    window: int = 32  # PAIT window side in coarse-grid cells
+    num_frequencies: int = 10  # Fourier positional embedding of the normalised grid coordinate
+    fusion_dim: int = 256  # output width of the fusion FFNs phi_I / phi_P
+    init_scale: float = 1.0  # initial Gaussian scale (softplus at init), in coarse-voxel units
+    init_opacity: float = 0.5  # initial opacity (sigmoid at init)
+    render_margin: float = 0.5  # primitives whose centre projects farther outside the grid than this
+    # fraction of the grid size are masked
+    near: float = 0.01
+    eps2d: float = 0.3
+    alpha_max: float = 0.99
+    # ablations (PROTOCOL §5): "splat" | "hard" (hard projection), PAIT on/off, hierarchical decoder on/off
+    renderer: str = "splat"
+    use_pait: bool = True
+    hierarchical_decoder: bool = True
+    # training: T0 is an input; "perturbed" = ground truth x a seeded random rigid motion, "cached" = the
+    # frozen stage 1's pose per pair (cache built on the train split at the start, perturbed where it failed)
+    t0_source: str = "perturbed"
+    t0_rotation_deg: float = 10.0  # perturbation: rotation about a random axis, angle uniform in [0, this]
+    t0_translation: float = 0.2  # perturbation: translation in a random direction, norm uniform in [0, this]
+    t0_cache: str | None = None  # JSON Lines file of cached stage-1 poses (None: <run>/t0_cache.jsonl)
+    stage1: str | None = None  # stage-1 checkpoint / run folder (``grip train --init`` overrides)
+
+    def __post_init__(self) -> None:
+        choices = {"renderer": ("splat", "hard"), "t0_source": ("perturbed", "cached")}
+        for name, allowed in choices.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise GripInputError(
+                    "config", f"stage2.{name} must be one of {allowed}, got {value!r}", field=name
+                )
+        if self.window < 1 or self.depth < 0 or self.d_model % self.num_heads:
+            raise GripInputError(
+                "config", "stage2 needs window >= 1, depth >= 0 and d_model divisible by num_heads",
+                field="stage2",
+            )  # fmt: skip
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     name: str = "paper"
     image: ImageConfig = field(default_factory=ImageConfig)
@@ -138,6 +184,7 @@ class ModelConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    stage2: Stage2Config = field(default_factory=Stage2Config)
     extra: dict[str, Any] = field(default_factory=dict)  # free-form section for later stages
 
     def replace(self, **changes: Any) -> ModelConfig:
@@ -155,6 +202,7 @@ _SECTIONS = {
     "loss": LossConfig,
     "train": TrainConfig,
     "pnp": PnPConfig,
+    "stage2": Stage2Config,
 }
 
 

@@ -108,7 +108,11 @@ def register_sample(
 def evaluate_sample(
     model: Stage1Net, sample: Sample, cfg: ModelConfig, *, method: str | None = None
 ) -> metrics.PairResult:
-    reg = register_sample(model, sample, cfg, method=method)
+    return pair_result(sample, register_sample(model, sample, cfg, method=method))
+
+
+def pair_result(sample: Sample, reg: Registration) -> metrics.PairResult:
+    """grip.metrics evaluation of a registration against the sample's ground truth."""
     return metrics.evaluate_pair(
         sample.scene, sample.image_path, sample.cloud_path, reg.pixels, reg.points, sample.depth, sample.K,
         sample.T_camera_from_cloud, reg.T_camera_from_cloud, sample.eval_points,

@@ -10,6 +10,7 @@ Run folder layout: ``config.json`` (resolved), ``log.csv``, ``val.jsonl`` (one l
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import sys
@@ -28,8 +29,8 @@ from grip.errors import GripInputError
 from grip.pyramid import calibrate_neighbor_limits
 from model import losses
 from model.config import ModelConfig, config_to_dict
-from model.data import PairDataset, Sample, load_pair_arrays, subset
-from model.inference import evaluate_sample, torch_inputs
+from model.data import PairDataset, Sample, compute_targets, load_pair_arrays, subset
+from model.inference import Registration, pair_result, register_sample, torch_inputs
 from model.stage1 import Stage1Net, count_parameters
 
 
@@ -165,18 +166,32 @@ def validate(
     net.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))  # spread over the scenes
-    results = []
+    results, pir = [], []
     with torch.no_grad():
         for i in indices:
-            results.append(evaluate_sample(net, dataset[int(i)], cfg, method=method))
+            sample = dataset[int(i)]
+            reg = register_sample(net, sample, cfg, method=method)
+            results.append(pair_result(sample, reg))
+            pir.append(patch_inlier_ratio(sample, cfg, reg))
     net.train()
-    return metrics.aggregate(results, config={"name": cfg.name})
+    out = metrics.aggregate(results, config={"name": cfg.name})
+    out["mean"]["PIR"] = 100.0 * float(np.mean(pir)) if pir else 0.0
+    return out
+
+
+def patch_inlier_ratio(sample: Sample, cfg: ModelConfig, reg: Registration) -> float:
+    """Fraction of the coarse (patch, node) matches with ground-truth overlap > 0 (the peers' PIR)."""
+    m = reg.matches
+    if len(m.coarse_img) == 0:
+        return 0.0
+    overlaps = compute_targets(sample, cfg, np.random.default_rng(0))["overlaps"]
+    return float((overlaps[m.coarse_img, m.coarse_pcd] > 0).mean())
 
 
 def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
     if old is None:
         return True
-    key = lambda m: (m.get("RR") or 0.0, m.get("IR") or 0.0)  # noqa: E731
+    key = lambda m: (m.get("RR") or 0.0, m.get("IR") or 0.0, m.get("PIR") or 0.0)  # noqa: E731
     return key(new) > key(old)
 
 
@@ -202,7 +217,9 @@ def train_stage1(
             )
         from model.config import config_from_dict
 
+        wanted_hours = cfg.train.max_hours  # the caller's time budget applies to the resumed run
         cfg = config_from_dict(json.loads(last.with_suffix(".json").read_text())["config"], str(last))
+        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=wanted_hours))
         tc = cfg.train
     else:
         cfg = calibrate(cfg, train_set)
@@ -348,8 +365,8 @@ def train_stage1(
                 val = summary_v["mean"]
                 with open(out / "val.jsonl", "a") as fh:
                     fh.write(json.dumps({"step": step, "epoch": epoch, **val}) + "\n")
-                _log(f"val after step {step}: IR {val['IR']:.1f} FMR {val['FMR']:.1f} RR {val['RR']:.1f} "
-                     f"({time.time() - t_v:.0f} s)")  # fmt: skip
+                _log(f"val after step {step}: PIR {val['PIR']:.1f} IR {val['IR']:.1f} FMR {val['FMR']:.1f} "
+                     f"RR {val['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
                 if writer is not None:
                     for k in ("IR", "FMR", "RR"):
                         writer.add_scalar(f"val/{k}", val[k], step)

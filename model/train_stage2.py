@@ -1,0 +1,420 @@
+"""Stage-2 trainer (``grip train --stage 2 --init RUN1``): stage 1 frozen (loaded from its checkpoint with
+model.inference.load_checkpoint), T0 an input tensor, the stage-1 losses (model.losses) on the refined
+features, Adam on the stage-2 parameters only.
+
+T0 per training pair (``stage2.t0_source``; ground truth is used here, in the trainer, never in forward):
+
+- ``perturbed``: the ground truth moved by a seeded random rigid motion (rotation about a random axis
+  through the cloud centre, angle uniform in [0, ``t0_rotation_deg``], then a translation in a random
+  direction with norm uniform in [0, ``t0_translation``]); seed (train.seed, epoch, pair index);
+- ``cached``: the frozen stage 1's pose of the pair (matching + PnP on the un-augmented evaluation sample),
+  computed once into ``stage2.t0_cache`` (default ``RUN/t0_cache.jsonl``, one JSON line per pair:
+  ``image``, ``cloud``, ``T_camera_from_cloud_init`` (4x4 or null)); the training augmentation's frame
+  change is applied to it; pairs where stage 1 failed fall back to ``perturbed``.
+
+Run folder: as stage 1 (``config.json``, ``log.csv``, ``val.jsonl``, ``last`` / ``best`` checkpoints in the
+grip-checkpoint-v1 format of model.train, holding the whole :class:`model.stage2.GripNet` and a card with
+``"stage": 2`` and the stage-1 checkpoint it started from). Single process (no DDP).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from grip import geometry, metrics
+from grip.errors import GripInputError
+from model import losses
+from model.config import LossConfig, ModelConfig, Stage2Config, config_from_dict, config_to_dict, load_config
+from model.data import PairDataset, Sample
+from model.inference import load_checkpoint, register_sample, torch_inputs
+from model.inference_stage2 import evaluate_sample_stage2
+from model.stage1 import Stage1Net, count_parameters
+from model.stage2 import GripNet, coarse_intrinsics
+from model.train import load_training_state, save_checkpoint, target_tensors
+
+_T0_SEED_TAG = 2  # decorrelates the T0 perturbation from the data loader's augmentation stream
+
+
+# ----------------------------------------------------------------------------- losses and the wrapper
+def circle_losses(
+    img_feats_c: Tensor,
+    pcd_feats_c: Tensor,
+    img_feats_f: Tensor,
+    pcd_feats_f: Tensor,
+    t: dict[str, Tensor],
+    lc: LossConfig,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The stage-1 losses (model.losses) on any (coarse, fine) feature set -> (total, coarse, fine)."""
+    coarse = losses.coarse_circle_loss(
+        img_feats_c, pcd_feats_c, t["overlaps"], t["img_patch_mask"], t["pcd_node_mask"], lc
+    )
+    fine = losses.fine_circle_loss(
+        img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"],
+        t["pt_cand"], t["pt_pos"], t["pt_neg"], lc,
+    )  # fmt: skip
+    return lc.coarse_weight * coarse + lc.fine_weight * fine, coarse, fine
+
+
+class Stage2Training(nn.Module):
+    """forward(inputs, K_c (3, 3), T_init (4, 4), targets) -> dict of losses; stage 1 runs without autograd,
+    targets stay out of the network, T0 is an input."""
+
+    def __init__(self, net: GripNet):
+        super().__init__()
+        self.net = net
+        self.cfg = net.config
+
+    def forward(
+        self, inputs: tuple[Any, ...], K_c: Tensor, T_init: Tensor, t: dict[str, Tensor]
+    ) -> dict[str, Tensor]:
+        f = self.net.stage1_features(inputs)
+        out = self.net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T_init)
+        total, coarse, fine = circle_losses(
+            out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f, t, self.cfg.loss
+        )
+        with torch.no_grad():
+            alpha = out.alpha.mean()
+            visible = out.visible.to(alpha.dtype).mean()
+        return {"loss": total, "coarse": coarse, "fine": fine, "alpha": alpha, "visible": visible}
+
+
+# ----------------------------------------------------------------------------- T0
+def perturbed_pose(
+    T_camera_from_cloud: np.ndarray, centre: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
+    max_translation: float,
+) -> np.ndarray:  # fmt: skip
+    """T0 (4, 4) = ΔT · T: ΔT rotates about ``centre`` (3,) (cloud frame, mapped to the camera frame) by an
+    angle uniform in [0, max_rotation_deg] about a random axis, then translates by a random direction times
+    a norm uniform in [0, max_translation] (metres)."""
+    T = np.asarray(T_camera_from_cloud, np.float64)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis) + 1e-12
+    R = geometry.axis_angle_to_matrix(axis * np.radians(rng.uniform(0.0, max_rotation_deg)))
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction) + 1e-12
+    c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
+    delta = geometry.make_pose(R, c - R @ c + direction * rng.uniform(0.0, max_translation))
+    return delta @ T
+
+
+def pose_errors(T_gt: np.ndarray, T_est: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in metres) of T_est against T_gt."""
+    return (
+        metrics.rotation_error_deg(T_gt[:3, :3], T_est[:3, :3]),
+        float(np.linalg.norm(T_gt[:3, 3] - T_est[:3, 3])),
+    )
+
+
+def pair_key(image: str, cloud: str) -> str:
+    return f"{image}\t{cloud}"
+
+
+def build_pose_cache(
+    stage1: Stage1Net, cfg: ModelConfig, bench: str | Path, split: str, path: Path, *, quiet: bool = True
+) -> dict[str, np.ndarray | None]:
+    """The frozen stage 1's pose of every pair of ``split`` (evaluation samples: no augmentation), written to
+    ``path`` as JSON Lines and returned as {pair_key: T (4, 4) or None}."""
+    dataset = PairDataset(bench, split, cfg, train=False)
+    lines, cache = [], {}
+    from tqdm import tqdm
+
+    with torch.no_grad():
+        for i in tqdm(range(len(dataset)), desc="stage-1 T0 cache", disable=quiet or None, file=sys.stderr):
+            sample = dataset[i]
+            T = register_sample(stage1, sample, cfg).T_camera_from_cloud
+            cache[pair_key(sample.image_path, sample.cloud_path)] = T
+            init = None if T is None else T.tolist()
+            line = {"image": sample.image_path, "cloud": sample.cloud_path, "T_camera_from_cloud_init": init}
+            lines.append(json.dumps(line))
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(line + "\n" for line in lines))
+    os.replace(tmp, path)
+    return cache
+
+
+def load_pose_cache(path: Path) -> dict[str, np.ndarray | None]:
+    cache: dict[str, np.ndarray | None] = {}
+    for n, line in enumerate(path.read_text().splitlines()):
+        if not line.strip():
+            continue
+        try:
+            d = json.loads(line)
+            T = d["T_camera_from_cloud_init"]
+            cache[pair_key(d["image"], d["cloud"])] = None if T is None else np.asarray(T, np.float64)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise GripInputError(str(path), f"line {n + 1}: {exc}", field="values") from None
+    return cache
+
+
+def training_initial_pose(
+    sample: Sample, T_pair: np.ndarray, sc: Stage2Config, rng: np.random.Generator,
+    cache: dict[str, np.ndarray | None] | None,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """T0 (4, 4) of a training sample and its source ("cached" / "perturbed"). ``T_pair`` is the pair's
+    ground truth before the augmentation (the cached pose's frame)."""
+    if sc.t0_source == "cached" and cache is not None:
+        T_cached = cache.get(pair_key(sample.image_path, sample.cloud_path))
+        if T_cached is not None:
+            # same error in the camera frame: T0' T'^-1 = T0 T^-1 with T' the augmented ground truth
+            return T_cached @ geometry.invert_pose(T_pair) @ sample.T_camera_from_cloud, "cached"
+    centre = sample.eval_points.mean(axis=0) if len(sample.eval_points) else np.zeros(3)
+    T0 = perturbed_pose(sample.T_camera_from_cloud, centre, rng, sc.t0_rotation_deg, sc.t0_translation)
+    return T0, "perturbed"
+
+
+# ----------------------------------------------------------------------------- helpers
+def stage2_config(cfg: ModelConfig, stage1_cfg: ModelConfig) -> ModelConfig:
+    """The stage-1 checkpoint's network sections (image, point with its calibrated neighbour limits,
+    transformer) with ``cfg``'s matching / loss / train / pnp / stage2 sections."""
+    for section in ("image", "transformer"):
+        if getattr(cfg, section) != getattr(stage1_cfg, section):
+            _log(f"note: using the stage-1 checkpoint's '{section}' section (it differs from the config's)")
+    return stage1_cfg.replace(
+        name=cfg.name, matching=cfg.matching, loss=cfg.loss, train=cfg.train, pnp=cfg.pnp, stage2=cfg.stage2
+    )
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _identity(x: Any) -> Any:
+    return x
+
+
+def validate_stage2(
+    net: GripNet, cfg: ModelConfig, dataset: PairDataset, limit: int | None
+) -> dict[str, Any]:
+    """Stage-2 (and stage-1) metrics of ``limit`` val pairs spread over the split (T0 from stage 1)."""
+    net.eval()
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))
+    res2, res1 = [], []
+    with torch.no_grad():
+        for i in indices:
+            r2, r1 = evaluate_sample_stage2(net, dataset[int(i)], cfg)
+            res2.append(r2)
+            res1.append(r1 if r1 is not None else r2)
+    net.train()
+    return {
+        "stage2": metrics.aggregate(res2, config={"name": cfg.name})["mean"],
+        "stage1": metrics.aggregate(res1, config={"name": cfg.name})["mean"],
+    }
+
+
+def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
+    if old is None:
+        return True
+    key = lambda m: (m.get("RR") or 0.0, m.get("IR") or 0.0)  # noqa: E731
+    return key(new) > key(old)
+
+
+# ----------------------------------------------------------------------------- the loop
+LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "alpha", "visible", "t0_source", "t0_rre", "t0_rte",
+              "lr", "step_s", "data_s"]  # fmt: skip
+
+
+def train_stage2(
+    cfg: ModelConfig, bench: str | Path, out: str | Path, *, stage1: str | Path | None = None,
+    resume: bool = False, max_steps: int | None = None, quiet: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    """Train stage 2 on ``bench`` into ``out`` with the frozen stage 1 of ``stage1`` (a checkpoint or run
+    folder; default ``cfg.stage2.stage1``). Returns a summary (steps, best val metrics, timing)."""
+    out = Path(out)
+    last = out / "last.safetensors"
+    card: dict[str, Any] = {}
+    if resume:
+        if not last.is_file():
+            raise GripInputError(
+                str(last), "--resume: no last checkpoint in the run folder", code="not_found"
+            )
+        wanted_hours = cfg.train.max_hours
+        card = json.loads(last.with_suffix(".json").read_text())
+        cfg = config_from_dict(card["config"], str(last))
+        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=wanted_hours))
+        stage1_path = card.get("stage1")
+        net = GripNet(cfg)  # weights come from the checkpoint
+    else:
+        stage1_path = stage1 if stage1 is not None else cfg.stage2.stage1
+        if stage1_path is None:
+            raise GripInputError(
+                "--init", "stage 2 needs a stage-1 checkpoint (--init RUN1 or stage2.stage1)"
+            )
+        s1, s1_cfg, _ = load_checkpoint(stage1_path)
+        cfg = stage2_config(cfg, s1_cfg)
+        torch.manual_seed(cfg.train.seed)  # seeded initialisation of the stage-2 weights
+        net = GripNet(cfg, s1)
+    tc, sc = cfg.train, cfg.stage2
+    train_set = PairDataset(bench, "train", cfg, train=True, seed=tc.seed)
+    if len(train_set) == 0:
+        raise GripInputError(str(bench), "the train split has no pairs", field="train")
+    val_set = None
+    try:
+        val_set = PairDataset(bench, "val", cfg, train=False)
+    except GripInputError:
+        _log("no val split: validation skipped")
+    optimizer = torch.optim.Adam(net.stage2.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    step, epoch, epoch_step, best = 0, 0, 0, None
+    if resume:
+        card = load_training_state(last, net, optimizer)
+        step, epoch, epoch_step = int(card["step"]), int(card["epoch"]), int(card.get("epoch_step", 0))
+        best = card.get("best")
+    net.train()
+    wrapper = Stage2Training(net)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+    cache = None
+    if sc.t0_source == "cached":
+        cache_path = Path(sc.t0_cache) if sc.t0_cache else out / "t0_cache.jsonl"
+        if cache_path.is_file():
+            cache = load_pose_cache(cache_path)
+        else:
+            t_c = time.time()
+            cache = build_pose_cache(net.stage1, cfg, bench, "train", cache_path, quiet=quiet)
+            ok = sum(T is not None for T in cache.values())
+            took = time.time() - t_c
+            _log(f"stage-1 T0 cache: {ok}/{len(cache)} pairs registered ({took:.0f} s) -> {cache_path}")
+    _log(f"stage 2 '{cfg.name}': {count_parameters(net.stage2):,} trainable parameters, stage 1 "
+         f"{stage1_path} frozen, {len(train_set)} train pairs, T0 {sc.t0_source}")  # fmt: skip
+    log_path = out / "log.csv"
+    new_log = not log_path.is_file() or not resume
+    log_file = open(log_path, "w" if new_log else "a", newline="")
+    log_csv = csv.DictWriter(log_file, fieldnames=LOG_FIELDS)
+    if new_log:
+        log_csv.writeheader()
+    steps_per_epoch = max(1, tc.steps_per_epoch or len(train_set))
+    stride = cfg.image.coarse_stride
+    t_start = time.time()
+    stop = False
+    summary: dict[str, Any] = {"parameters": count_parameters(net.stage2)}
+    step_times: list[float] = []
+    from tqdm import tqdm
+
+    def checkpoint(kind: str, val: dict[str, Any] | None = None) -> None:
+        c = {"stage": 2, "stage1": None if stage1_path is None else str(stage1_path), "step": step,
+             "epoch": epoch, "epoch_step": epoch_step, "best": best, "metrics": val,
+             "time": time.time()}  # fmt: skip
+        save_checkpoint(out / f"{kind}.safetensors", net, cfg, c, optimizer if kind == "last" else None)
+
+    while epoch < tc.epochs and not stop:
+        lr = tc.lr * tc.lr_decay**epoch
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        train_set.set_epoch(epoch)
+        order = np.resize(
+            np.random.default_rng([tc.seed, epoch]).permutation(len(train_set)), steps_per_epoch
+        )
+        order = order[epoch_step:]
+        loader = torch.utils.data.DataLoader(
+            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
+            num_workers=tc.num_workers, persistent_workers=False,
+        )  # fmt: skip
+        bar = tqdm(total=steps_per_epoch, initial=epoch_step, desc=f"stage 2 epoch {epoch}",
+                   disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
+        t_data = time.time()
+        for index, sample in zip(order.tolist(), loader):
+            data_s = time.time() - t_data
+            t0 = time.time()
+            rng = np.random.default_rng([tc.seed, epoch, int(index), _T0_SEED_TAG])
+            T_init, source = training_initial_pose(
+                sample, train_set.pairs[int(index)].T_camera_from_cloud, sc, rng, cache
+            )
+            rre, rte = pose_errors(sample.T_camera_from_cloud, T_init)
+            K_c = coarse_intrinsics(sample.K_input, stride)
+            out_losses = wrapper(
+                torch_inputs(sample), K_c, torch.tensor(T_init, dtype=torch.float32), target_tensors(sample)
+            )
+            optimizer.zero_grad(set_to_none=True)
+            out_losses["loss"].backward()
+            if tc.grad_clip and tc.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(net.stage2.parameters(), tc.grad_clip)
+            optimizer.step()
+            step += 1
+            epoch_step += 1
+            step_s = time.time() - t0
+            step_times.append(step_s)
+            bar.update(1)
+            vals = {k: float(v.detach()) for k, v in out_losses.items()}
+            if step % tc.log_every == 0 or step == 1:
+                row = {"step": step, "epoch": epoch, **{k: round(v, 5) for k, v in vals.items()}}
+                row.update(t0_source=source, t0_rre=round(rre, 3), t0_rte=round(rte, 4), lr=lr,
+                           step_s=round(step_s, 4), data_s=round(data_s, 4))  # fmt: skip
+                log_csv.writerow(row)
+                log_file.flush()
+                bar.set_postfix(
+                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
+                )
+            if tc.save_every and step % tc.save_every == 0:
+                checkpoint("last")
+            if (max_steps is not None and step >= max_steps) or (
+                tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600
+            ):
+                stop = True
+                break
+            t_data = time.time()
+        bar.close()
+        epoch_done = epoch_step >= steps_per_epoch
+        if epoch_done:
+            epoch += 1
+            epoch_step = 0
+        val = None
+        if val_set is not None and (epoch_done or stop):
+            t_v = time.time()
+            both = validate_stage2(net, cfg, val_set, tc.val_pairs)
+            val = both["stage2"]
+            with open(out / "val.jsonl", "a") as fh:
+                fh.write(json.dumps({"step": step, "epoch": epoch, **val, "stage1": both["stage1"]}) + "\n")
+            s1 = both["stage1"]
+            _log(f"val after step {step}: stage 2 IR {val['IR']:.1f} RR {val['RR']:.1f} | stage 1 IR "
+                 f"{s1['IR']:.1f} RR {s1['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
+            if _better(val, best):
+                best = dict(val, step=step, epoch=epoch)
+                checkpoint("best", val)
+        elif val_set is None:
+            checkpoint("best")
+        checkpoint("last", val)
+    log_file.close()
+    summary.update(
+        steps=step, epochs=epoch, best=best, hours=(time.time() - t_start) / 3600,
+        median_step_s=float(np.median(step_times)) if step_times else None,
+    )  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    """``grip train --stage 2`` (model.commands_train): --config, --bench, --out, --init RUN1, --resume,
+    --max-steps, --max-hours, --threads, --quiet."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.config is not None:
+        cfg = load_config(args.config)
+    elif args.resume:
+        card = Path(args.out) / "last.json"
+        if not card.is_file():
+            raise GripInputError(
+                str(card), "--resume: no last checkpoint in the run folder", code="not_found"
+            )
+        cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
+    else:
+        raise GripInputError("--config", "a config is required (unless --resume)")
+    if args.max_hours is not None:
+        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=args.max_hours))
+    summary = train_stage2(
+        cfg, args.bench, args.out, stage1=args.init, resume=args.resume, max_steps=args.max_steps,
+        quiet=args.quiet,
+    )  # fmt: skip
+    print(json.dumps(summary, indent=1))
+    return 0

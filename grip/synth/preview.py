@@ -11,15 +11,16 @@ Drawing uses OpenCV and NumPy only.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from grip.datasets import RGBDSequence, Scene, read_7scenes
 from grip.geometry import backproject_depth, transform_points
 from grip.io import read_depth, read_image, write_image
-from grip.synth.layout import SceneDir, Sequence, read_root
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -99,11 +100,16 @@ def _plane_basis(poses: np.ndarray, z_up_hint: bool) -> np.ndarray:
 
 
 def topdown(
-    seq: Sequence, K: np.ndarray, size: int, meta: dict | None, depth_scale: float, cloud_frames: list[int]
+    seq: RGBDSequence,
+    K: np.ndarray,
+    size: int,
+    meta: dict | None,
+    depth_scale: float,
+    cloud_frames: list[int],
 ) -> np.ndarray:
     """Square (size,size,3) uint8 plot of the camera path in the floor plane."""
     n = len(seq.frames)
-    poses = np.stack([seq.pose(i) for i in range(n)])
+    poses = np.stack([f.T_world_from_camera for f in seq.frames])
     ok = np.all(np.isfinite(poses.reshape(n, -1)), axis=1)
     img = np.full((size, size, 3), 245, np.uint8)
     if not ok.any():
@@ -119,7 +125,7 @@ def topdown(
         if not ok[i]:
             continue
         try:
-            d = read_depth(seq.depth(i), scale=depth_scale, max_depth=8.0)
+            d = read_depth(seq.frames[i].depth_path, scale=depth_scale, max_depth=8.0)
         except Exception:  # noqa: BLE001 - a preview skips unreadable frames
             continue
         p, _ = backproject_depth(d[::6, ::6], _scale_K(K, 6))
@@ -226,21 +232,30 @@ def _scale_K(K: np.ndarray, stride: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- sheet
+def scene_meta(scene: Scene) -> dict | None:
+    """The synthetic generator's ``scene.json`` of a scene (room box, role), None for other datasets."""
+    path = scene.path / "scene.json"
+    try:
+        return json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
+
+
 def _row(
-    scene: SceneDir, seq: Sequence, k: int, tw: int, th: int, dmax: float, depth_scale: float
+    scene: Scene, seq: RGBDSequence, k: int, tw: int, th: int, dmax: float, depth_scale: float
 ) -> np.ndarray:
     label_w = 130
     idx = _pick(len(seq.frames), k)
     tiles = []
     for i in idx:
         try:
-            c = read_image(seq.color(i))
+            c = read_image(seq.frames[i].color_path)
         except Exception:  # noqa: BLE001
             c = np.zeros((th, tw, 3), np.uint8)
         c = cv2.resize(c, (tw, th), interpolation=cv2.INTER_AREA)
         _text(c, f"#{i}", (4, 14), 0.4)
         try:
-            d = read_depth(seq.depth(i), scale=depth_scale)
+            d = read_depth(seq.frames[i].depth_path, scale=depth_scale)
         except Exception:  # noqa: BLE001
             d = np.zeros((th, tw), np.float32)
         valid = d[d > 0]
@@ -251,13 +266,14 @@ def _row(
         tiles += [c, dv]
     while len(tiles) < 2 * k:
         tiles.append(np.zeros((th, tw, 3), np.uint8))
-    plot = topdown(seq, scene.K, th, scene.meta, depth_scale, idx)
+    meta = scene_meta(scene)
+    plot = topdown(seq, seq.frames[0].K, th, meta, depth_scale, idx)
     label = np.full((th, label_w, 3), 255, np.uint8)
     _text(label, scene.name[:16], (6, 20), 0.45, (0, 0, 0))
     _text(label, seq.name, (6, 40), 0.45, (0, 0, 0))
     _text(label, f"{len(seq.frames)} frames", (6, 60), 0.4, (0, 0, 0))
-    if scene.meta is not None and "role" in scene.meta:
-        _text(label, f"role: {scene.meta['role']}", (6, 80), 0.4, (0, 0, 0))
+    if meta is not None and "role" in meta:
+        _text(label, f"role: {meta['role']}", (6, 80), 0.4, (0, 0, 0))
     sep = np.full((th, 3, 3), 255, np.uint8)
     parts = [label]
     for t in tiles:
@@ -270,21 +286,21 @@ def contact_sheet(
     root: str | Path, frames: int = 4, thumb: int = 200, max_rows: int = 40, depth_scale: float = 1000.0
 ) -> np.ndarray:
     """The contact sheet (H,W,3) uint8 RGB of the dataset under ``root``."""
-    scenes = read_root(root)
+    scenes = read_7scenes(root)
     rows_spec = [(sc, sq) for sc in scenes for sq in sc.sequences][: max(1, max_rows)]
     # common depth range: 99th percentile of the shown frames' depth, rounded up to 0.5 m
     samples = []
     for _sc, sq in rows_spec[:8]:
         for i in _pick(len(sq.frames), frames)[:2]:
             try:
-                d = read_depth(sq.depth(i), scale=depth_scale)
+                d = read_depth(sq.frames[i].depth_path, scale=depth_scale)
             except Exception:  # noqa: BLE001
                 continue
             if (d > 0).any():
                 samples.append(d[d > 0][::7])
     dmax = float(np.percentile(np.concatenate(samples), 99)) if samples else 6.0
     dmax = max(1.0, math.ceil(dmax * 2) / 2)
-    first = read_image(rows_spec[0][1].color(0))
+    first = read_image(rows_spec[0][1].frames[0].color_path)
     tw = int(thumb)
     th = int(round(thumb * first.shape[0] / first.shape[1]))
     rows = [_row(sc, sq, frames, tw, th, dmax, depth_scale) for sc, sq in rows_spec]

@@ -1,8 +1,9 @@
 """The ``grip`` command line. Each leaf command lives in its own module, imported only when used.
 
 A command module provides ``add_arguments(parser)`` and ``run(args) -> int``. Only ``train``,
-``export`` and ``serve`` reach up into ``model/``, ``export/`` or ``service/`` (DESIGN §2); ``bench
-splat`` also times the torch op and therefore needs the ``train`` extra.
+``export`` and ``serve`` reach up into ``model/``, ``export/`` or ``service/`` (DESIGN §2), and ``eval`` /
+``register`` with ``--checkpoint`` (they run the torch model; their modules import torch only then);
+``bench splat`` also times the torch op and therefore needs the ``train`` extra.
 """
 
 from __future__ import annotations
@@ -37,6 +38,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("eval",): (
         "model.commands_eval",
         "evaluate a checkpoint or bundle: per-scene IR / FMR / RR / RRE / RTE",
+    ),
+    ("register",): (
+        "model.commands_register",
+        "register an image with a point cloud: pose and 2D-3D correspondences (JSON)",
     ),
 }
 

@@ -3,8 +3,9 @@
 1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``;
 2. draw its contact sheet;
 3. build image/fragment pairs with the benchmark builder;
-4. if a trained stage-1 checkpoint is shipped under ``weights/``, register one test pair with it and
-   print the pose error against the ground truth.
+4. if a trained checkpoint is shipped under ``weights/`` (stage 2 ``stage2*.safetensors`` first, else stage 1
+   ``stage1*.safetensors``), register one test pair with it through ``grip register``'s code path
+   (model.commands_register) and print the pose error against the ground truth.
 Everything goes under ``runs/demo/`` (git-ignored).
 """
 
@@ -19,34 +20,46 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def shipped_checkpoint(weights: Path) -> Path | None:
+    """The checkpoint the demo registers with: the first ``stage2*.safetensors`` under ``weights``, else the
+    first ``stage1*.safetensors``, else None."""
+    for pattern in ("stage2*.safetensors", "stage1*.safetensors"):
+        found = sorted(Path(weights).glob(pattern))
+        if found:
+            return found[0]
+    return None
+
+
 def _register_first_pair(bench: Path, checkpoint: Path) -> None:
-    """Run a shipped stage-1 checkpoint on the first test pair (needs torch; skipped without it)."""
-    try:
-        from model.inference import load_checkpoint, register_arrays
-    except ModuleNotFoundError as exc:
-        print(f"[demo] skipping registration: {exc.name} is not installed (pip install -e '.[train]')")
-        return
+    """Run a shipped checkpoint on the first test pair as ``grip register`` does (needs torch; skipped
+    without it)."""
     from grip.benchmark import load_pairs
     from grip.geometry import rotation_angle_deg
     from grip.metrics import registration_rmse
+    from model.commands_register import register_with_checkpoint
 
     pairs = load_pairs(bench, "test")
     if not pairs:
         print("[demo] no test pairs to register")
         return
     pair = pairs[0]
-    net, cfg, _ = load_checkpoint(checkpoint)
     cloud = pair.read_cloud()
-    reg = register_arrays(net, cfg, pair.read_image(), cloud, pair.K)
-    print(f"[demo] registered {pair.image.name} against {pair.cloud.name}: {len(reg.pixels)} correspondences")
-    if reg.T_camera_from_cloud is None:
-        print("       the pose estimate failed (too few consistent correspondences)")
+    try:
+        response = register_with_checkpoint(checkpoint, pair.read_image(), cloud, pair.K)
+    except ModuleNotFoundError as exc:
+        print(f"[demo] skipping registration: {exc.name} is not installed (pip install -e '.[train]')")
         return
-    T_gt, T = pair.T_camera_from_cloud, reg.T_camera_from_cloud
+    stage = response["model"]["stage"]
+    print(f"[demo] registered {pair.image.name} against {pair.cloud.name} (stage {stage}): "
+          f"{response['num_correspondences']} correspondences")  # fmt: skip
+    if not response["success"]:
+        print(f"       the pose estimate failed ({response.get('reason')})")
+        return
+    T_gt, T = pair.T_camera_from_cloud, np.asarray(response["pose"]["T_camera_from_cloud"])
     print(
         f"       rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, "
         f"translation error {np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, "
-        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm, inliers {reg.num_inliers}"
+        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm, inliers {response['num_inliers']}"
     )
 
 
@@ -55,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(ROOT / "runs" / "demo"))
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--size", default="320x240")
+    parser.add_argument("--weights", default=str(ROOT / "weights"), help="folder of the shipped checkpoints")
     args = parser.parse_args(argv)
 
     from grip import io
@@ -73,13 +87,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] 3/4 building the benchmark -> {bench}")
     summary = prepare_benchmark("7scenes", data, bench, min_overlap=0.3, val=False, overwrite=True)
     print("       pairs per split: " + ", ".join(f"{k} {v['pairs']}" for k, v in summary["splits"].items()))
-    shipped = sorted((ROOT / "weights").glob("stage1*.safetensors"))
-    if shipped:
-        ckpt = shipped[0]
-        print(f"[demo] 4/4 registering a test pair with {ckpt.relative_to(ROOT)}")
+    ckpt = shipped_checkpoint(Path(args.weights))
+    if ckpt is not None:
+        print(f"[demo] 4/4 registering a test pair with {ckpt}")
         _register_first_pair(bench, ckpt)
     else:
-        print("[demo] 4/4 no trained checkpoint under weights/ yet: registration step skipped")
+        print(f"[demo] 4/4 no trained weights are shipped under {args.weights} yet "
+              "(stage2*.safetensors / stage1*.safetensors): registration step skipped")  # fmt: skip
     return 0
 
 

@@ -8,12 +8,15 @@
 
 from __future__ import annotations
 
+import json
 import os
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from grip import geometry
 from grip.errors import GripInputError
 
 PathLike = str | os.PathLike
@@ -375,3 +378,62 @@ def read_matrix(path: PathLike, shape: tuple[int, int], what: str = "matrix") ->
     if not np.all(np.isfinite(vals)):
         raise GripInputError(str(path), f"{what} contains NaN or inf", field="values")
     return vals.reshape(shape)
+
+
+# ----------------------------------------------------------------------------- intrinsics and poses
+def _numbers(text: str, source: str, what: str) -> np.ndarray:
+    """The numbers of ``text`` separated by white space, commas or JSON brackets (float64)."""
+    fields = [x for x in re.split(r"[\s,\[\]]+", text.strip()) if x]
+    try:
+        vals = np.array(fields, dtype=np.float64)
+    except ValueError:
+        raise GripInputError(source, f"non-numeric text in the {what}", field="values") from None
+    if not np.all(np.isfinite(vals)):
+        raise GripInputError(source, f"NaN or inf in the {what}", field="values")
+    return vals
+
+
+def _file_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        problem = getattr(exc, "strerror", None) or exc
+        raise GripInputError(str(path), f"cannot read {what}: {problem}", code="not_found") from None
+
+
+def parse_intrinsics(spec: str, source: str = "intrinsics") -> np.ndarray:
+    """Camera intrinsics -> K (3,3) float64 (validated: finite, positive focals, last row [0 0 1]) from
+    ``"fx,fy,cx,cy"``, a JSON object ``{"fx", "fy", "cx", "cy"}`` or a text file holding a 3x3 K
+    (camera-intrinsics.txt) or the four numbers. ``source`` names the option in errors about a literal."""
+    text = spec.strip()
+    path = Path(text)
+    if text.startswith("{"):
+        try:
+            d = json.loads(text)
+            vals = np.array([float(d[k]) for k in ("fx", "fy", "cx", "cy")])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise GripInputError(source, f"expected {{fx, fy, cx, cy}} ({exc})", field="values") from None
+    elif path.is_file() or "," not in text:  # a file (fx,fy,cx,cy always has commas)
+        source = str(path)
+        vals = _numbers(_file_text(path, "intrinsics"), source, "intrinsics")
+    else:
+        vals = _numbers(text, source, "intrinsics")
+    if vals.size == 4:
+        K = np.array([[vals[0], 0.0, vals[2]], [0.0, vals[1], vals[3]], [0.0, 0.0, 1.0]])
+    elif vals.size == 9:
+        K = vals.reshape(3, 3)
+    else:
+        raise GripInputError(
+            source, f"intrinsics need fx,fy,cx,cy or a 3x3 K (9 numbers), found {vals.size}", field="shape"
+        )
+    return geometry.validate_intrinsics(K, source)
+
+
+def read_pose(path: PathLike, what: str = "pose") -> np.ndarray:
+    """A 4x4 rigid pose from a text file (16 numbers, white space / commas, or a JSON 4x4 list) -> (4,4)
+    float64, validated (grip.geometry.validate_pose: rotation re-orthonormalised within 1e-3)."""
+    path = Path(path)
+    vals = _numbers(_file_text(path, what), str(path), what)
+    if vals.size != 16:
+        raise GripInputError(str(path), f"{what} must have 4x4 numbers, found {vals.size}", field="shape")
+    return geometry.validate_pose(vals.reshape(4, 4), str(path))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,9 @@ class Registration:
     T_camera_from_cloud: np.ndarray | None  # (4, 4) or None when the pose failed
     num_inliers: int
     matches: Correspondences
+    inliers: np.ndarray | None = None  # (K,) bool PnP inliers (all False when the pose failed)
+    reason: str | None = None  # why the pose failed (None on success)
+    pose_ms: float = 0.0  # time of the PnP
 
 
 def torch_inputs(sample: Sample, device: torch.device | str = "cpu") -> tuple[Any, ...]:
@@ -59,10 +63,11 @@ def solve_pose(
     scores: np.ndarray,
     cfg: ModelConfig,
     method: str | None,
-) -> tuple[np.ndarray | None, int]:
-    """PnP on original-image pixels -> (T_camera_from_cloud or None, number of RANSAC inliers)."""
+) -> tuple[np.ndarray | None, np.ndarray, str | None]:
+    """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed)."""
+    none = np.zeros(len(points), bool)
     if len(points) < metrics.MIN_CORRESPONDENCES:
-        return None, 0
+        return None, none, f"too few correspondences ({len(points)} < {metrics.MIN_CORRESPONDENCES})"
     from grip.pnp import solve_pnp
 
     method = method or cfg.pnp.method
@@ -72,14 +77,41 @@ def solve_pose(
         reprojection_error=cfg.pnp.reprojection_error, seed=0,
     )  # fmt: skip
     if not res.success:
-        return None, 0
-    return np.asarray(res.T_camera_from_cloud, np.float64), int(np.sum(res.inliers))
+        return None, none, res.reason or "PnP found no pose"
+    return np.asarray(res.T_camera_from_cloud, np.float64), np.asarray(res.inliers, bool), None
 
 
 def features_numpy(model: Stage1Net, sample: Sample) -> tuple[np.ndarray, ...]:
     with torch.no_grad():
         outs = model(*torch_inputs(sample, next(model.parameters()).device))
     return tuple(o.detach().cpu().float().numpy() for o in outs)
+
+
+def match_and_solve(
+    feats: tuple[np.ndarray, ...],
+    sample: Sample,
+    cfg: ModelConfig,
+    *,
+    method: str | None = None,
+    use_depth_mask: bool = True,
+) -> Registration:
+    """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features (stage 1's
+    or stage 2's refined ones) -> grip.matching.match -> :func:`solve_pose`. ``use_depth_mask`` masks image
+    patches / pixels without valid sensor depth (the peers' evaluation protocol; the engine has no depth and
+    does not)."""
+    img_c, pcd_c, img_f, pcd_f = feats
+    pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
+    m = match(
+        img_c, pcd_c, img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask,
+        sample.pcd_node_mask, cfg.matching, img_patch_mask=sample.img_patch_mask if use_depth_mask else None,
+        img_pixel_mask=pixel_mask,
+    )  # fmt: skip
+    pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
+    points = sample.pyramid.points[0][m.point_index].astype(np.float64)
+    t = time.perf_counter()
+    T, inliers, reason = solve_pose(points, pixels, sample.K, m.scores, cfg, method)
+    pose_ms = 1000.0 * (time.perf_counter() - t)
+    return Registration(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason, pose_ms)
 
 
 def register_sample(
@@ -90,19 +122,9 @@ def register_sample(
     method: str | None = None,
     use_depth_mask: bool = True,
 ) -> Registration:
-    """Network + matching + PnP on one sample. ``use_depth_mask`` masks image patches / pixels without valid
-    sensor depth (the peers' evaluation protocol; the engine has no depth and does not)."""
-    img_c, pcd_c, img_f, pcd_f = features_numpy(model, sample)
-    pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
-    m = match(
-        img_c, pcd_c, img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask,
-        sample.pcd_node_mask, cfg.matching, img_patch_mask=sample.img_patch_mask if use_depth_mask else None,
-        img_pixel_mask=pixel_mask,
-    )  # fmt: skip
-    pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
-    points = sample.pyramid.points[0][m.point_index].astype(np.float64)
-    T, n_in = solve_pose(points, pixels, sample.K, m.scores, cfg, method)
-    return Registration(pixels, points, m.scores, T, n_in, m)
+    """Network + matching + PnP on one sample (:func:`match_and_solve` on the network's features)."""
+    feats = features_numpy(model, sample)
+    return match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)
 
 
 def evaluate_sample(
@@ -137,25 +159,50 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Stage1Net, ModelConfig, dict[str, Any]]:
     """Load a stage-1 checkpoint (safetensors weights + JSON card with the resolved config)."""
+    weights, card_path, card = read_card(path)
+    if checkpoint_stage(card) != 1:
+        raise GripInputError(str(card_path), "not a stage-1 checkpoint (load it with "
+                             "model.inference_stage2.load_stage2_checkpoint)", field="stage")  # fmt: skip
+    cfg = config_from_dict(card["config"], str(card_path))
+    model = Stage1Net(cfg)
+    load_weights(model, weights, device)
+    return model, cfg, card
+
+
+def read_card(path: str | Path) -> tuple[Path, Path, dict[str, Any]]:
+    """(weights path, card path, card) of a checkpoint (:func:`checkpoint_paths`); both files must exist."""
     weights, card_path = checkpoint_paths(path)
     if not weights.is_file():
         raise GripInputError(str(weights), "checkpoint weights not found", code="not_found")
     if not card_path.is_file():
         raise GripInputError(str(card_path), "checkpoint JSON card not found", code="not_found")
-    card = json.loads(card_path.read_text())
-    cfg = config_from_dict(card["config"], str(card_path))
-    model = Stage1Net(cfg)
+    try:
+        card = json.loads(card_path.read_text())
+    except ValueError as exc:
+        raise GripInputError(str(card_path), f"not a JSON card ({exc})", field="json") from None
+    if not isinstance(card, dict) or not isinstance(card.get("config"), dict):
+        raise GripInputError(str(card_path), "the card has no 'config' section", field="config")
+    return weights, card_path, card
+
+
+def checkpoint_stage(card: dict[str, Any]) -> int:
+    """1 or 2: the stage a checkpoint card says it holds (cards without ``stage`` are stage 1)."""
+    return int(card.get("stage", 1))
+
+
+def load_weights(net: torch.nn.Module, weights: Path, device: str = "cpu") -> None:
+    """Load the ``model.*`` tensors of a grip-checkpoint-v1 file into ``net`` (float16 cast to float32),
+    every key matching; then ``net`` goes to ``device`` in eval mode."""
     state = load_file(str(weights), device=device)
     state = {k[len("model.") :]: v.float() for k, v in state.items() if k.startswith("model.")}
     try:
-        missing, unexpected = model.load_state_dict(state, strict=False)
+        missing, unexpected = net.load_state_dict(state, strict=False)
     except RuntimeError as exc:
         raise GripInputError(str(weights), f"weights do not fit the config: {exc}", field="weights") from None
     if missing or unexpected:
         raise GripInputError(str(weights), f"weights do not fit the config (missing {missing[:5]}, "
                              f"unexpected {unexpected[:5]})", field="weights")  # fmt: skip
-    model.to(device).eval()
-    return model, cfg, card
+    net.to(device).eval()
 
 
 def replace_matching(cfg: ModelConfig, **changes: Any) -> ModelConfig:
@@ -174,11 +221,30 @@ def register_arrays(
 ) -> Registration:
     """Register an image (H,W,3) uint8 with a cloud (N,3) given K (3,3), no ground truth needed.
     Without ``depth`` no patch is masked (the engine's behaviour); with it, the benchmark protocol's masks."""
+    sample = sample_from_arrays(rgb, cloud, K, cfg, depth)
+    return register_sample(model, sample, cfg, method=method, use_depth_mask=depth is not None)
+
+
+def sample_from_arrays(
+    rgb: np.ndarray,
+    cloud: np.ndarray,
+    K: np.ndarray,
+    cfg: ModelConfig,
+    depth: np.ndarray | None = None,
+    *,
+    source: str = "cloud",
+) -> Sample:
+    """An evaluation :class:`Sample` without ground truth (identity pose, no targets) from an image (H,W,3)
+    uint8, a cloud (N,3) and K (3,3); without ``depth`` the sensor depth is all invalid (zeros). A cloud
+    that voxel subsampling leaves with fewer than 2 coarse nodes is a GripInputError naming ``source``."""
     from model.data import prepare_sample
 
-    has_depth = depth is not None
     depth = np.zeros(rgb.shape[:2], np.float32) if depth is None else np.asarray(depth, np.float32)
     sample = prepare_sample(
         rgb, depth, cloud, K, np.eye(4), cfg, train=False, rng=np.random.default_rng(0), with_targets=False
     )
-    return register_sample(model, sample, cfg, method=method, use_depth_mask=has_depth)
+    nodes = len(sample.pyramid.points[-1])
+    if nodes < 2:
+        raise GripInputError(source, f"too few points: {len(cloud)} points give {nodes} coarse node(s) after "
+                             f"voxel subsampling (need >= 2)", field="count")  # fmt: skip
+    return sample

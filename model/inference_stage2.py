@@ -1,7 +1,8 @@
 """Run stage 1 + stage 2 on a prepared sample: frozen stage 1 -> T0 (stage-1 matching + PnP, or a given
 ``initial_pose``: stage-1 matching and PnP skipped) -> stage 2 at T0 -> grip.matching on the refined
 features -> the best ``matching.max_correspondences`` (2,048 in the paper config) -> score-guided
-PnP-RANSAC (``pnp.method``, default) or the weighted solver -> final pose.
+PnP-RANSAC (``pnp.method``, default) or the weighted solver -> final pose. Matching + PnP are
+model.inference.match_and_solve for both stages.
 
 Stage-2 checkpoints (model.train_stage2) hold the whole :class:`model.stage2.GripNet` (``stage1.*`` and
 ``stage2.*``) in the grip-checkpoint-v1 format of model.train.
@@ -9,21 +10,30 @@ Stage-2 checkpoints (model.train_stage2) hold the whole :class:`model.stage2.Gri
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
-from grip import metrics
+from grip import geometry, metrics
 from grip.errors import GripInputError
-from grip.matching import match
 from model.config import ModelConfig, config_from_dict
 from model.data import Sample
-from model.inference import Registration, checkpoint_paths, fine_pixels_original, solve_pose, torch_inputs
+from model.inference import (
+    Registration,
+    checkpoint_stage,
+    load_checkpoint,
+    load_weights,
+    match_and_solve,
+    pair_result,
+    read_card,
+    sample_from_arrays,
+    torch_inputs,
+)
+from model.stage1 import Stage1Net
 from model.stage2 import GripNet, coarse_intrinsics
 
 
@@ -33,29 +43,9 @@ class Stage2Registration:
     stage1: Registration | None  # stage 1's matches and pose (None with a given initial pose)
     T_init: np.ndarray | None  # (4, 4) the T0 stage 2 rendered at (None: stage 2 did not run)
     refined: bool  # stage 2 ran
-
-
-def match_and_solve(
-    feats: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    sample: Sample,
-    cfg: ModelConfig,
-    *,
-    method: str | None = None,
-    use_depth_mask: bool = True,
-) -> Registration:
-    """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features ->
-    grip.matching.match -> model.inference.solve_pose, as model.inference.register_sample."""
-    img_c, pcd_c, img_f, pcd_f = feats
-    pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
-    m = match(
-        img_c, pcd_c, img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask,
-        sample.pcd_node_mask, cfg.matching, img_patch_mask=sample.img_patch_mask if use_depth_mask else None,
-        img_pixel_mask=pixel_mask,
-    )  # fmt: skip
-    pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
-    points = sample.pyramid.points[0][m.point_index].astype(np.float64)
-    T, n_in = solve_pose(points, pixels, sample.K, m.scores, cfg, method)
-    return Registration(pixels, points, m.scores, T, n_in, m)
+    # ms: "stage1" (network, and matching + PnP for T0), "stage2" (network + matching; None: it did not
+    # run), "pose" (final PnP)
+    timings_ms: dict[str, float | None] = field(default_factory=dict)
 
 
 def _numpy(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
@@ -74,6 +64,11 @@ def register_sample_stage2(
     """Stage 1 -> T0 -> stage 2 -> matching -> PnP on one sample. With ``initial_pose`` (4, 4)
     ``T_camera_from_cloud`` stage 1's matching and PnP are skipped and stage 2 refines that pose (stage 1's
     network still provides the features stage 2 builds on)."""
+    if initial_pose is not None:
+        initial_pose = np.asarray(initial_pose, np.float64)
+        if initial_pose.shape != (4, 4) or not np.isfinite(initial_pose).all():
+            raise GripInputError("initial_pose", "must be a finite 4x4 T_camera_from_cloud", field="shape")
+    t_start = time.perf_counter()
     device = next(net.parameters()).device
     inputs = torch_inputs(sample, device)
     with torch.no_grad():
@@ -84,35 +79,41 @@ def register_sample_stage2(
             _numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f), sample, cfg, method=method,
             use_depth_mask=use_depth_mask,
         )  # fmt: skip
-        if reg1.T_camera_from_cloud is None:
-            return Stage2Registration(reg1, reg1, None, False)
+        if reg1.T_camera_from_cloud is None:  # stage 1's PnP was the last one
+            stage1_ms = 1000.0 * (time.perf_counter() - t_start) - reg1.pose_ms
+            timings = {"stage1": stage1_ms, "stage2": None, "pose": reg1.pose_ms}
+            return Stage2Registration(reg1, reg1, None, False, timings)
         T_init = reg1.T_camera_from_cloud
     else:
-        T_init = np.asarray(initial_pose, np.float64)
-        if T_init.shape != (4, 4) or not np.isfinite(T_init).all():
-            raise GripInputError("initial_pose", "must be a finite 4x4 T_camera_from_cloud", field="shape")
+        T_init = initial_pose
+    t_stage2 = time.perf_counter()
     K_c = coarse_intrinsics(sample.K_input, cfg.image.coarse_stride).to(device)
     T0 = torch.as_tensor(T_init, dtype=torch.float32, device=device)
     with torch.no_grad():
         out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
     feats = _numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
-    reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)  # type: ignore[arg-type]
-    return Stage2Registration(reg2, reg1, T_init, True)
+    reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)
+    stage2_ms = 1000.0 * (time.perf_counter() - t_stage2) - reg2.pose_ms
+    timings = {"stage1": 1000.0 * (t_stage2 - t_start), "stage2": stage2_ms, "pose": reg2.pose_ms}
+    return Stage2Registration(reg2, reg1, T_init, True, timings)
 
 
 def evaluate_sample_stage2(
-    net: GripNet, sample: Sample, cfg: ModelConfig, *, method: str | None = None
+    net: GripNet,
+    sample: Sample,
+    cfg: ModelConfig,
+    *,
+    method: str | None = None,
+    initial_pose: np.ndarray | None = None,
+    use_depth_mask: bool = True,
 ) -> tuple[metrics.PairResult, metrics.PairResult | None]:
-    """(stage-2 result, stage-1 result) of one benchmark sample (PROTOCOL §3 metrics)."""
-    reg = register_sample_stage2(net, sample, cfg, method=method)
-
-    def result(r: Registration) -> metrics.PairResult:
-        return metrics.evaluate_pair(
-            sample.scene, sample.image_path, sample.cloud_path, r.pixels, r.points, sample.depth, sample.K,
-            sample.T_camera_from_cloud, r.T_camera_from_cloud, sample.eval_points,
-        )  # fmt: skip
-
-    return result(reg.final), (result(reg.stage1) if reg.stage1 is not None else None)
+    """(stage-2 result, stage-1 result or None with an ``initial_pose``) of one benchmark sample (PROTOCOL §3
+    metrics, model.inference.pair_result)."""
+    reg = register_sample_stage2(
+        net, sample, cfg, method=method, initial_pose=initial_pose, use_depth_mask=use_depth_mask
+    )
+    stage1 = pair_result(sample, reg.stage1) if reg.stage1 is not None else None
+    return pair_result(sample, reg.final), stage1
 
 
 def register_arrays_stage2(
@@ -128,15 +129,9 @@ def register_arrays_stage2(
 ) -> Stage2Registration:
     """Register an image (H, W, 3) uint8 with a cloud (N, 3) given K (3, 3) and optionally a pose prior,
     no ground truth needed (as model.inference.register_arrays)."""
-    from model.data import prepare_sample
-
-    has_depth = depth is not None
-    depth = np.zeros(rgb.shape[:2], np.float32) if depth is None else np.asarray(depth, np.float32)
-    sample = prepare_sample(
-        rgb, depth, cloud, K, np.eye(4), cfg, train=False, rng=np.random.default_rng(0), with_targets=False
-    )
+    sample = sample_from_arrays(rgb, cloud, K, cfg, depth)
     return register_sample_stage2(
-        net, sample, cfg, initial_pose=initial_pose, method=method, use_depth_mask=has_depth
+        net, sample, cfg, initial_pose=initial_pose, method=method, use_depth_mask=depth is not None
     )
 
 
@@ -144,22 +139,43 @@ def load_stage2_checkpoint(
     path: str | Path, device: str = "cpu"
 ) -> tuple[GripNet, ModelConfig, dict[str, Any]]:
     """Load a stage-2 checkpoint (a :class:`GripNet`: frozen stage 1 + stage 2) -> (net, config, card)."""
-    weights, card_path = checkpoint_paths(path)
-    if not weights.is_file() or not card_path.is_file():
-        raise GripInputError(str(weights), "checkpoint weights or JSON card not found", code="not_found")
-    card = json.loads(card_path.read_text())
-    if int(card.get("stage", 1)) != 2:
+    weights, card_path, card = read_card(path)
+    if checkpoint_stage(card) != 2:
         raise GripInputError(str(card_path), "not a stage-2 checkpoint", field="stage")
     cfg = config_from_dict(card["config"], str(card_path))
     net = GripNet(cfg)
-    state = load_file(str(weights), device=device)
-    state = {k[len("model.") :]: v.float() for k, v in state.items() if k.startswith("model.")}
-    try:
-        missing, unexpected = net.load_state_dict(state, strict=False)
-    except RuntimeError as exc:
-        raise GripInputError(str(weights), f"weights do not fit the config: {exc}", field="weights") from None
-    if missing or unexpected:
-        raise GripInputError(str(weights), f"weights do not fit the config (missing {missing[:5]}, "
-                             f"unexpected {unexpected[:5]})", field="weights")  # fmt: skip
-    net.to(device).eval()
+    load_weights(net, weights, device)
     return net, cfg, card
+
+
+def load_any_checkpoint(
+    path: str | Path, device: str = "cpu"
+) -> tuple[Stage1Net | GripNet, ModelConfig, dict[str, Any]]:
+    """A stage-1 (:class:`Stage1Net`) or stage-2 (:class:`GripNet`) checkpoint, by its card's ``stage``."""
+    _, _, card = read_card(path)
+    if checkpoint_stage(card) == 2:
+        return load_stage2_checkpoint(path, device)
+    return load_checkpoint(path, device)
+
+
+# ----------------------------------------------------------------------------- initial poses
+def perturbed_pose(
+    T_camera_from_cloud: np.ndarray, centre: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
+    max_translation: float, *, exact: bool = False,
+) -> np.ndarray:  # fmt: skip
+    """T0 (4, 4) = ΔT · T: ΔT rotates about ``centre`` (3,) (cloud frame, mapped to the camera frame) by an
+    angle uniform in [0, max_rotation_deg] about a random axis, then translates by a random direction times
+    a norm uniform in [0, max_translation] (metres). ``exact``: the angle is ``max_rotation_deg`` and the norm
+    ``max_translation`` (T0's rotation error is exactly that angle and ``centre`` moves by exactly that
+    distance in the camera frame: the robustness curve's T0)."""
+    T = np.asarray(T_camera_from_cloud, np.float64)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis) + 1e-12
+    angle = max_rotation_deg if exact else rng.uniform(0.0, max_rotation_deg)
+    R = geometry.axis_angle_to_matrix(axis * np.radians(angle))
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction) + 1e-12
+    norm = max_translation if exact else rng.uniform(0.0, max_translation)
+    c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
+    delta = geometry.make_pose(R, c - R @ c + direction * norm)
+    return delta @ T

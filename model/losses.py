@@ -106,3 +106,24 @@ def fine_circle_loss(
     if not terms:
         return d_pix.sum() * 0.0
     return sum(terms) / len(terms)
+
+
+def circle_losses(
+    img_feats_c: Tensor,
+    pcd_feats_c: Tensor,
+    img_feats_f: Tensor,
+    pcd_feats_f: Tensor,
+    t: dict[str, Tensor],
+    cfg: LossConfig,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The coarse + fine circle losses of one sample -> (weighted total, coarse, fine). ``t``: the targets
+    of model.train.target_tensors (``overlaps``, the patch / node masks, the fine anchors and candidates).
+    Stage 1 applies it to its own features, stage 2 to the refined ones."""
+    coarse = coarse_circle_loss(
+        img_feats_c, pcd_feats_c, t["overlaps"], t["img_patch_mask"], t["pcd_node_mask"], cfg
+    )
+    fine = fine_circle_loss(
+        img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"],
+        t["pt_cand"], t["pt_pos"], t["pt_neg"], cfg,
+    )  # fmt: skip
+    return cfg.coarse_weight * coarse + cfg.fine_weight * fine, coarse, fine

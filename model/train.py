@@ -45,15 +45,7 @@ class Stage1Training(nn.Module):
 
     def forward(self, inputs: tuple[Any, ...], t: dict[str, Tensor]) -> dict[str, Tensor]:
         img_c, pcd_c, img_f, pcd_f = self.net(*inputs)
-        lc = self.cfg.loss
-        coarse = losses.coarse_circle_loss(
-            img_c, pcd_c, t["overlaps"], t["img_patch_mask"], t["pcd_node_mask"], lc
-        )
-        fine = losses.fine_circle_loss(
-            img_f, pcd_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"], t["pt_cand"],
-            t["pt_pos"], t["pt_neg"], lc,
-        )  # fmt: skip
-        total = lc.coarse_weight * coarse + lc.fine_weight * fine
+        total, coarse, fine = losses.circle_losses(img_c, pcd_c, img_f, pcd_f, t, self.cfg.loss)
         with torch.no_grad():  # collapse monitor: mean per-channel spread of the coarse features
             spread = 0.5 * (img_c.std(dim=0).mean() + pcd_c.std(dim=0).mean())
         return {"loss": total, "coarse": coarse, "fine": fine, "spread": spread}

@@ -36,37 +36,18 @@ from torch import Tensor, nn
 from grip import geometry, metrics
 from grip.errors import GripInputError
 from model import losses
-from model.config import LossConfig, ModelConfig, Stage2Config, config_from_dict, config_to_dict, load_config
+from model.config import ModelConfig, Stage2Config, config_from_dict, config_to_dict, load_config
 from model.data import PairDataset, Sample
 from model.inference import load_checkpoint, register_sample, torch_inputs
-from model.inference_stage2 import evaluate_sample_stage2
+from model.inference_stage2 import evaluate_sample_stage2, perturbed_pose
 from model.stage1 import Stage1Net, count_parameters
 from model.stage2 import GripNet, coarse_intrinsics
-from model.train import load_training_state, save_checkpoint, target_tensors
+from model.train import _identity, _log, load_training_state, save_checkpoint, target_tensors
 
 _T0_SEED_TAG = 2  # decorrelates the T0 perturbation from the data loader's augmentation stream
 
 
 # ----------------------------------------------------------------------------- losses and the wrapper
-def circle_losses(
-    img_feats_c: Tensor,
-    pcd_feats_c: Tensor,
-    img_feats_f: Tensor,
-    pcd_feats_f: Tensor,
-    t: dict[str, Tensor],
-    lc: LossConfig,
-) -> tuple[Tensor, Tensor, Tensor]:
-    """The stage-1 losses (model.losses) on any (coarse, fine) feature set -> (total, coarse, fine)."""
-    coarse = losses.coarse_circle_loss(
-        img_feats_c, pcd_feats_c, t["overlaps"], t["img_patch_mask"], t["pcd_node_mask"], lc
-    )
-    fine = losses.fine_circle_loss(
-        img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"],
-        t["pt_cand"], t["pt_pos"], t["pt_neg"], lc,
-    )  # fmt: skip
-    return lc.coarse_weight * coarse + lc.fine_weight * fine, coarse, fine
-
-
 class Stage2Training(nn.Module):
     """forward(inputs, K_c (3, 3), T_init (4, 4), targets) -> dict of losses; stage 1 runs without autograd,
     targets stay out of the network, T0 is an input."""
@@ -81,7 +62,7 @@ class Stage2Training(nn.Module):
     ) -> dict[str, Tensor]:
         f = self.net.stage1_features(inputs)
         out = self.net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T_init)
-        total, coarse, fine = circle_losses(
+        total, coarse, fine = losses.circle_losses(
             out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f, t, self.cfg.loss
         )
         with torch.no_grad():
@@ -91,24 +72,6 @@ class Stage2Training(nn.Module):
 
 
 # ----------------------------------------------------------------------------- T0
-def perturbed_pose(
-    T_camera_from_cloud: np.ndarray, centre: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
-    max_translation: float,
-) -> np.ndarray:  # fmt: skip
-    """T0 (4, 4) = ΔT · T: ΔT rotates about ``centre`` (3,) (cloud frame, mapped to the camera frame) by an
-    angle uniform in [0, max_rotation_deg] about a random axis, then translates by a random direction times
-    a norm uniform in [0, max_translation] (metres)."""
-    T = np.asarray(T_camera_from_cloud, np.float64)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis) + 1e-12
-    R = geometry.axis_angle_to_matrix(axis * np.radians(rng.uniform(0.0, max_rotation_deg)))
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction) + 1e-12
-    c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
-    delta = geometry.make_pose(R, c - R @ c + direction * rng.uniform(0.0, max_translation))
-    return delta @ T
-
-
 def pose_errors(T_gt: np.ndarray, T_est: np.ndarray) -> tuple[float, float]:
     """(rotation error in degrees, translation error in metres) of T_est against T_gt."""
     return (
@@ -184,14 +147,6 @@ def stage2_config(cfg: ModelConfig, stage1_cfg: ModelConfig) -> ModelConfig:
     return stage1_cfg.replace(
         name=cfg.name, matching=cfg.matching, loss=cfg.loss, train=cfg.train, pnp=cfg.pnp, stage2=cfg.stage2
     )
-
-
-def _log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def _identity(x: Any) -> Any:
-    return x
 
 
 def validate_stage2(

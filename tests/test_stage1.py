@@ -18,27 +18,7 @@ from model.stage1 import Stage1Net  # noqa: E402
 from model.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.torch
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster, and much faster on a busy 2-core machine."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(ROOT / "configs" / "tiny.yaml")
-
-
-@pytest.fixture(scope="module")
-def sample(cfg):
-    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
-    return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
 
 def test_configs_load_and_roundtrip():

@@ -16,7 +16,6 @@ from grip.errors import GripInputError  # noqa: E402
 from model.config import Stage2Config, config_from_dict, config_to_dict, load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
-from model.stage1 import Stage1Net  # noqa: E402
 from model.stage2 import (  # noqa: E402
     GripNet,
     Primitives,
@@ -29,32 +28,13 @@ from model.stage2 import (  # noqa: E402
     window_attention_buffers,
     window_partition_index,
 )
-from model.toydata import toy_pair, write_toy_bench  # noqa: E402
+from model.toydata import toy_pair  # noqa: E402
 from model.train import target_tensors  # noqa: E402
 from model.train_stage2 import Stage2Training, perturbed_pose, training_initial_pose  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
-pytestmark = pytest.mark.torch
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(TINY)
-
-
-@pytest.fixture(scope="module")
-def sample(cfg):
-    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
-    return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
 
 def _with_stage2(cfg, **changes):
@@ -257,21 +237,11 @@ def test_gradients_reach_every_primitive_head_and_pait(cfg, sample):
     assert not net.stage1.training and net.stage2.training
 
 
-def test_tiny_stage2_loss_falls(cfg, sample):
+def test_tiny_stage2_loss_falls(cfg, sample, assert_overfits):
     net = _net(cfg).train()
     opt = torch.optim.Adam(net.stage2.parameters(), lr=2e-3)
     T0 = _perturbed_T0(sample, cfg)
-    history = []
-    for _ in range(30):
-        out = _train_step(net, sample, cfg, T0)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        history.append({k: float(v.detach()) for k, v in out.items()})
-    first, last = history[0], history[-5:]
-    assert np.mean([h["loss"] for h in last]) < 0.6 * first["loss"]
-    assert np.mean([h["coarse"] for h in last]) < first["coarse"]
-    assert np.mean([h["fine"] for h in last]) < first["fine"]
+    assert_overfits(lambda: _train_step(net, sample, cfg, T0), opt, 30)
 
 
 @pytest.mark.parametrize("switch", ["hard", "no_pait", "no_decoder"])
@@ -334,6 +304,11 @@ def test_initial_poses_for_training(cfg, sample):
         assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) <= 10.0 + 1e-6
         c_cam = geometry.transform_points(T, centre[None])[0]  # the centre moves by the translation only
         assert np.linalg.norm(geometry.transform_points(T0, centre[None])[0] - c_cam) <= 0.2 + 1e-6
+    # exact: the robustness curve's T0 (rotation error and centre shift exactly as asked)
+    T0 = perturbed_pose(T, centre, np.random.default_rng(0), 7.0, 0.15, exact=True)
+    assert abs(geometry.rotation_angle_deg(T0[:3, :3] @ T[:3, :3].T) - 7.0) < 1e-6
+    c_cam = geometry.transform_points(T, centre[None])[0]
+    assert abs(np.linalg.norm(geometry.transform_points(T0, centre[None])[0] - c_cam) - 0.15) < 1e-9
     # a cached stage-1 pose follows the training augmentation's frame change (same camera-frame error)
     T_pair = geometry.make_pose(
         geometry.axis_angle_to_matrix(np.array([0.0, 0.3, 0.0])), np.array([0.1, 0, 1])
@@ -350,20 +325,17 @@ def test_initial_poses_for_training(cfg, sample):
 
 
 # ----------------------------------------------------------------------------- trainer
-def test_train_stage2_command_resume_and_checkpoint(cfg, tmp_path):
+def test_train_stage2_command_resume_and_checkpoint(cfg, bench, checkpoints, tmp_path):
     from grip.cli import main
+    from model.inference import load_checkpoint
     from model.inference_stage2 import load_stage2_checkpoint, register_arrays_stage2
-    from model.train import save_checkpoint
 
-    bench = write_toy_bench(tmp_path / "bench", {"train": 2, "val": 1}, 128, 160)
-    torch.manual_seed(0)
-    s1 = Stage1Net(cfg)
-    save_checkpoint(tmp_path / "s1.safetensors", s1, cfg, {"stage": 1, "step": 0}, None)
+    s1, _, _ = load_checkpoint(checkpoints["stage1"])
     cfg_path = tmp_path / "cfg.yaml"
     cfg_path.write_text(TINY.read_text().replace("t0_source: perturbed", "t0_source: cached"))
     run = tmp_path / "run2"
     args = ["train", "--config", str(cfg_path), "--bench", str(bench), "--stage", "2", "--out", str(run),
-            "--init", str(tmp_path / "s1.safetensors"), "--quiet"]  # fmt: skip
+            "--init", str(checkpoints["stage1"]), "--quiet"]  # fmt: skip
     assert main([*args, "--max-steps", "2"]) == 0
     card = json.loads((run / "last.json").read_text())
     assert card["stage"] == 2 and card["step"] == 2 and card["config"]["stage2"]["t0_source"] == "cached"
@@ -381,7 +353,65 @@ def test_train_stage2_command_resume_and_checkpoint(cfg, tmp_path):
     reg = register_arrays_stage2(net, cfg2, rgb, cloud, K, initial_pose=T)
     assert reg.refined and reg.final.points.shape == (len(reg.final.scores), 3)
     with pytest.raises(GripInputError, match="stage-2"):
-        load_stage2_checkpoint(tmp_path / "s1.safetensors")
+        load_stage2_checkpoint(checkpoints["stage1"])
+
+
+# ----------------------------------------------------------------------------- grip eval
+def test_eval_stage2_checkpoint_stages_and_noise(bench, checkpoints, tmp_path, capsys, monkeypatch):
+    """``grip eval`` on a stage-2 checkpoint: --stage 2 (default), --stage 1 = the frozen stage 1 inside it
+    (same pairs as its stage-1 checkpoint), --initial-pose-noise (T0 = ground truth moved by exactly DEG /
+    CM, seeded per pair), the DESIGN §5 JSON, and the option errors."""
+    from grip.cli import main
+    from model import inference_stage2
+
+    def ev(ckpt, *extra):
+        out = tmp_path / f"eval{len(list(tmp_path.glob('*.json')))}.json"
+        rc = main(["eval", "--checkpoint", str(ckpt), "--bench", str(bench), "--json", str(out), *extra])
+        return rc, json.loads(out.read_text()) if rc == 0 else None
+
+    rc, r2 = ev(checkpoints["stage2"])
+    assert rc == 0 and set(r2) >= {"mean", "scenes", "rr_curve", "pairs", "config"}
+    assert set(r2["mean"]) >= {"IR", "FMR", "RR", "RRE", "RTE"} and set(r2["scenes"]) == {"toy-a", "toy-b"}
+    c = r2["config"]
+    assert (c["stage"], c["checkpoint_stage"], c["initial_pose"]) == (2, 2, "stage1")
+    assert len(r2["pairs"]) == 2 and list(r2["rr_curve"]) == [str(t) for t in range(2, 11)]
+    rc, r1 = ev(checkpoints["stage2"], "--stage", "1")
+    _, r1_direct = ev(checkpoints["stage1"])
+    assert rc == 0 and r1["config"]["stage"] == 1 and r1_direct["config"]["stage"] == 1
+    assert r1["pairs"] == r1_direct["pairs"]  # the frozen stage 1 inside the stage-2 model
+
+    seen = []
+    real = inference_stage2.evaluate_sample_stage2
+
+    def spy(net, sample, cfg, **kw):
+        seen.append((kw["initial_pose"], sample.T_camera_from_cloud, sample.eval_points.mean(0)))
+        return real(net, sample, cfg, **kw)
+
+    monkeypatch.setattr(inference_stage2, "evaluate_sample_stage2", spy)
+    rc, rn = ev(checkpoints["stage2"], "--initial-pose-noise", "5,10")
+    assert rc == 0 and len(rn["pairs"]) == 2
+    assert rn["config"]["initial_pose"] == {"source": "ground_truth_noise", "rotation_deg": 5.0,
+                                            "translation_cm": 10.0, "seed": 0}  # fmt: skip
+    for T0, T, centre in seen:
+        assert abs(geometry.rotation_angle_deg(T0[:3, :3] @ T[:3, :3].T) - 5.0) < 1e-6
+        moved = geometry.transform_points(T0, centre[None]) - geometry.transform_points(T, centre[None])
+        assert abs(np.linalg.norm(moved) - 0.10) < 1e-6
+    first = [T0 for T0, _, _ in seen]
+    assert not np.allclose(first[0] @ np.linalg.inv(seen[0][1]), first[1] @ np.linalg.inv(seen[1][1]))
+    seen.clear()
+    _, again = ev(checkpoints["stage2"], "--initial-pose-noise", "5,10", "--limit", "1")
+    assert again["pairs"] == rn["pairs"][:1]
+    assert np.array_equal(seen[0][0], first[0])  # seeded per pair
+    capsys.readouterr()
+    for ckpt, extra, message in [
+        ("stage1", ["--stage", "2"], "--stage 2 asked of a stage-1 checkpoint"),
+        ("stage1", ["--initial-pose-noise", "5,10"], "--initial-pose-noise"),
+        ("stage2", ["--stage", "1", "--initial-pose-noise", "5,10"], "--initial-pose-noise"),
+        ("stage2", ["--initial-pose-noise", "5"], "--initial-pose-noise [values]: expected DEG,CM"),
+        ("stage2", ["--initial-pose-noise", "5,-1"], "--initial-pose-noise [values]"),
+    ]:
+        assert ev(checkpoints[ckpt], *extra)[0] == 2
+        assert "grip eval: error: " in (err := capsys.readouterr().err) and message in err, err
 
 
 # ----------------------------------------------------------------------------- export

@@ -16,24 +16,15 @@ from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.toydata import toy_pair, write_toy_bench  # noqa: E402
+from model.toydata import toy_pair  # noqa: E402
 from model.train import Stage1Training, target_tensors  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
-pytestmark = pytest.mark.torch
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster, and much faster on a busy 2-core machine."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
-def test_tiny_overfit_loss_falls():
+def test_tiny_overfit_loss_falls(assert_overfits):
     torch.manual_seed(0)
     cfg = load_config(TINY)
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
@@ -41,22 +32,7 @@ def test_tiny_overfit_loss_falls():
     wrapper = Stage1Training(Stage1Net(cfg))
     opt = torch.optim.Adam(wrapper.parameters(), lr=1e-3)
     inputs, targets = torch_inputs(sample), target_tensors(sample)
-    history = []
-    for _ in range(40):
-        out = wrapper(inputs, targets)
-        opt.zero_grad()
-        out["loss"].backward()
-        opt.step()
-        history.append({k: float(v.detach()) for k, v in out.items()})
-    first, last = history[0], history[-5:]
-    assert np.mean([h["loss"] for h in last]) < 0.6 * first["loss"]
-    assert np.mean([h["coarse"] for h in last]) < first["coarse"]
-    assert np.mean([h["fine"] for h in last]) < first["fine"]
-
-
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return write_toy_bench(tmp_path_factory.mktemp("bench"), {"train": 2, "val": 1, "test": 2}, 128, 160)
+    assert_overfits(lambda: wrapper(inputs, targets), opt, 40)
 
 
 def test_train_resume_eval_commands(bench, tmp_path):

@@ -1,0 +1,93 @@
+"""Fixtures shared by the torch tests: one intra-op thread, the tiny config and a toy training sample.
+
+A torch test module opts in with
+``pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]`` and asks for ``cfg`` /
+``sample`` by name (nothing here imports torch or model/ unless a test uses it).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "tiny.yaml"
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Small tensors: one intra-op thread is faster, and much faster on a busy 2-core machine."""
+    torch = pytest.importorskip("torch")
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    """The tiny model config (configs/tiny.yaml)."""
+    from model.config import load_config
+
+    return load_config(TINY)
+
+
+@pytest.fixture(scope="module")
+def sample(cfg):
+    """A training sample (with targets) of toy pair 0 at 128x160 under the tiny config."""
+    from model.data import prepare_sample
+    from model.toydata import toy_pair
+
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
+    return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
+
+
+@pytest.fixture
+def assert_overfits():
+    """``assert_overfits(step, optimizer, steps)``: run ``steps`` optimiser steps on ``step()`` (a dict of
+    losses with "loss", "coarse", "fine") and check that all three fall (the last five steps' mean total below
+    0.6x the first). Returns the history (one dict of floats per step)."""
+
+    def run(step, optimizer, steps):
+        history = []
+        for _ in range(steps):
+            out = step()
+            optimizer.zero_grad()
+            out["loss"].backward()
+            optimizer.step()
+            history.append({k: float(v.detach()) for k, v in out.items()})
+        first, last = history[0], history[-5:]
+        assert np.mean([h["loss"] for h in last]) < 0.6 * first["loss"]
+        assert np.mean([h["coarse"] for h in last]) < first["coarse"]
+        assert np.mean([h["fine"] for h in last]) < first["fine"]
+        return history
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """A toy benchmark (model.toydata) with 2 train, 1 val and 2 test pairs at 128x160."""
+    from model.toydata import write_toy_bench
+
+    return write_toy_bench(tmp_path_factory.mktemp("bench"), {"train": 2, "val": 1, "test": 2}, 128, 160)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory, cfg):
+    """Randomly initialised tiny checkpoints: {"stage1": s1.safetensors, "stage2": s2.safetensors}; the
+    stage-2 one holds the very same stage 1 (frozen) as the stage-1 one."""
+    import torch
+
+    from model.stage1 import Stage1Net
+    from model.stage2 import GripNet
+    from model.train import save_checkpoint
+
+    out = tmp_path_factory.mktemp("checkpoints")
+    torch.manual_seed(0)
+    s1 = Stage1Net(cfg)
+    net = GripNet(cfg, s1)
+    paths = {"stage1": out / "s1.safetensors", "stage2": out / "s2.safetensors"}
+    save_checkpoint(paths["stage1"], s1, cfg, {"stage": 1, "step": 0}, None)
+    save_checkpoint(paths["stage2"], net, cfg, {"stage": 2, "step": 0}, None)
+    return paths

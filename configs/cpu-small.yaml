@@ -54,6 +54,6 @@ stage2:
   window: 8           # 30x40 coarse grid -> padded to 32x40, 4x5 windows
   num_frequencies: 10
   fusion_dim: 128
-  t0_source: cached   # the frozen stage 1's pose per training pair
+  t0_source: perturbed  # ground truth x random motion (cached = stage 1's T0; not useful until stage 1 registers)
   t0_rotation_deg: 10.0
   t0_translation: 0.2

@@ -152,21 +152,36 @@ def stage2_config(cfg: ModelConfig, stage1_cfg: ModelConfig) -> ModelConfig:
 def validate_stage2(
     net: GripNet, cfg: ModelConfig, dataset: PairDataset, limit: int | None
 ) -> dict[str, Any]:
-    """Stage-2 (and stage-1) metrics of ``limit`` val pairs spread over the split (T0 from stage 1)."""
+    """Stage-2 metrics of ``limit`` val pairs spread over the split, with T0 as in training: from the frozen
+    stage 1 (``t0_source: cached``; its own metrics are returned as "stage1") or the ground truth perturbed
+    as in training, seeded per pair (``perturbed``; "stage1" is then None)."""
     net.eval()
+    sc = cfg.stage2
     n = len(dataset) if limit is None else min(limit, len(dataset))
     indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))
-    res2, res1 = [], []
+    res2, res1, t0_rmse = [], [], []
     with torch.no_grad():
         for i in indices:
-            r2, r1 = evaluate_sample_stage2(net, dataset[int(i)], cfg)
+            sample = dataset[int(i)]
+            T0 = None
+            if sc.t0_source == "perturbed":
+                centre = sample.eval_points.mean(axis=0)
+                rng = np.random.default_rng([cfg.train.seed, int(i)])
+                T0 = perturbed_pose(
+                    sample.T_camera_from_cloud, centre, rng, sc.t0_rotation_deg, sc.t0_translation
+                )
+            r2, r1 = evaluate_sample_stage2(net, sample, cfg, initial_pose=T0)
             res2.append(r2)
-            res1.append(r1 if r1 is not None else r2)
+            if T0 is not None:
+                t0_rmse.append(metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T0))
+            if r1 is not None:
+                res1.append(r1)
     net.train()
-    return {
-        "stage2": metrics.aggregate(res2, config={"name": cfg.name})["mean"],
-        "stage1": metrics.aggregate(res1, config={"name": cfg.name})["mean"],
-    }
+    agg = lambda res: metrics.aggregate(res, config={"name": cfg.name})["mean"] if res else None  # noqa: E731
+    out = {"stage2": agg(res2), "stage1": agg(res1), "t0": sc.t0_source}
+    if t0_rmse:  # how many perturbed T0 were already "registered" (RMSE < 10 cm) before stage 2
+        out["t0_RR"] = 100.0 * float(np.mean(np.asarray(t0_rmse) < metrics.RR_THRESHOLD))
+    return out
 
 
 def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
@@ -329,11 +344,14 @@ def train_stage2(
             t_v = time.time()
             both = validate_stage2(net, cfg, val_set, tc.val_pairs)
             val = both["stage2"]
+            extra = {k: both[k] for k in ("stage1", "t0", "t0_RR") if k in both}
             with open(out / "val.jsonl", "a") as fh:
-                fh.write(json.dumps({"step": step, "epoch": epoch, **val, "stage1": both["stage1"]}) + "\n")
+                fh.write(json.dumps({"step": step, "epoch": epoch, **val, **extra}) + "\n")
             s1 = both["stage1"]
-            _log(f"val after step {step}: stage 2 IR {val['IR']:.1f} RR {val['RR']:.1f} | stage 1 IR "
-                 f"{s1['IR']:.1f} RR {s1['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
+            ref = (f"stage 1 IR {s1['IR']:.1f} RR {s1['RR']:.1f}" if s1 is not None
+                   else f"perturbed T0 RR {both.get('t0_RR', 0.0):.1f}")  # fmt: skip
+            _log(f"val after step {step}: stage 2 IR {val['IR']:.1f} RR {val['RR']:.1f} | {ref} "
+                 f"({time.time() - t_v:.0f} s)")  # fmt: skip
             if _better(val, best):
                 best = dict(val, step=step, epoch=epoch)
                 checkpoint("best", val)

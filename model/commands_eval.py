@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     indices = _indices(n, args.shard)
     method = SOLVERS[args.solver]
     depth_mask = not args.no_depth_mask
-    results = []
+    results, init_rmse = [], []
     t0 = time.time()
     from tqdm import tqdm
 
@@ -127,6 +127,9 @@ def run(args: argparse.Namespace) -> int:
             centre = sample.eval_points.mean(axis=0) if len(sample.eval_points) else np.zeros(3)
             rng = np.random.default_rng([args.noise_seed, i])
             T_init = perturbed_pose(sample.T_camera_from_cloud, centre, rng, *noise, exact=True)
+            init_rmse.append(
+                metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T_init)
+            )
         result, _ = evaluate_sample_stage2(
             net, sample, cfg, method=method, initial_pose=T_init, use_depth_mask=depth_mask
         )
@@ -136,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
         initial_pose = "stage1" if noise is None else {
             "source": "ground_truth_noise", "rotation_deg": noise[0], "translation_cm": 100.0 * noise[1],
             "seed": args.noise_seed,
+            # share of pairs whose initial pose is already registered (RMSE < RR threshold), over pairs
+            "registered_percent": 100.0 * float(np.mean(np.asarray(init_rmse) < metrics.RR_THRESHOLD)),
+            "median_rmse_m": float(np.median(init_rmse)),
         }  # fmt: skip
     summary = metrics.aggregate(results, config={
         "checkpoint": str(args.checkpoint), "model": cfg.name, "stage": stage, "checkpoint_stage": ckpt_stage,

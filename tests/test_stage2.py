@@ -390,8 +390,10 @@ def test_eval_stage2_checkpoint_stages_and_noise(bench, checkpoints, tmp_path, c
     monkeypatch.setattr(inference_stage2, "evaluate_sample_stage2", spy)
     rc, rn = ev(checkpoints["stage2"], "--initial-pose-noise", "5,10")
     assert rc == 0 and len(rn["pairs"]) == 2
-    assert rn["config"]["initial_pose"] == {"source": "ground_truth_noise", "rotation_deg": 5.0,
-                                            "translation_cm": 10.0, "seed": 0}  # fmt: skip
+    init = rn["config"]["initial_pose"]
+    assert {k: init[k] for k in ("source", "rotation_deg", "translation_cm", "seed")} == {
+        "source": "ground_truth_noise", "rotation_deg": 5.0, "translation_cm": 10.0, "seed": 0}  # fmt: skip
+    assert 0.0 <= init["registered_percent"] <= 100.0 and init["median_rmse_m"] > 0.05  # 10 cm at the centre
     for T0, T, centre in seen:
         assert abs(geometry.rotation_angle_deg(T0[:3, :3] @ T[:3, :3].T) - 5.0) < 1e-6
         moved = geometry.transform_points(T0, centre[None]) - geometry.transform_points(T, centre[None])

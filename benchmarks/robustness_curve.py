@@ -29,7 +29,7 @@ def run_level(args: argparse.Namespace, deg: float, cm: float) -> dict:
     out = args.out / f"noise_{deg:g}deg_{cm:g}cm.json"
     if not out.is_file() or args.force:
         cmd = [sys.executable, "-m", "grip.cli", "eval", "--checkpoint", str(args.checkpoint), "--bench",
-               str(args.bench), "--split", args.split, "--initial-pose-noise", f"{deg:g},{cm / 100.0:g}",
+               str(args.bench), "--split", args.split, "--initial-pose-noise", f"{deg:g},{cm:g}",
                "--threads", "1", "--json", str(out)]  # fmt: skip
         if args.shard:
             cmd += ["--shard", args.shard]

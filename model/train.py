@@ -158,16 +158,18 @@ def validate(
     net.eval()
     n = len(dataset) if limit is None else min(limit, len(dataset))
     indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))  # spread over the scenes
-    results, pir = [], []
+    results, pir, hub = [], [], []
     with torch.no_grad():
         for i in indices:
             sample = dataset[int(i)]
             reg = register_sample(net, sample, cfg, method=method)
             results.append(pair_result(sample, reg))
             pir.append(patch_inlier_ratio(sample, cfg, reg))
+            hub.append(hub_share(reg))
     net.train()
     out = metrics.aggregate(results, config={"name": cfg.name})
     out["mean"]["PIR"] = 100.0 * float(np.mean(pir)) if pir else 0.0
+    out["mean"]["HUB"] = 100.0 * float(np.mean(hub)) if hub else 0.0
     return out
 
 
@@ -178,6 +180,13 @@ def patch_inlier_ratio(sample: Sample, cfg: ModelConfig, reg: Registration) -> f
         return 0.0
     overlaps = compute_targets(sample, cfg, np.random.default_rng(0))["overlaps"]
     return float((overlaps[m.coarse_img, m.coarse_pcd] > 0).mean())
+
+
+def hub_share(reg: Registration) -> float:
+    """Share of the coarse matches that go to the most-matched node: near 1 when one node is the nearest
+    neighbour of almost every patch (the hubness seen in under-trained stage-1 models)."""
+    nodes = reg.matches.coarse_pcd
+    return float(np.bincount(nodes).max() / len(nodes)) if len(nodes) else 0.0
 
 
 def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
@@ -357,8 +366,8 @@ def train_stage1(
                 val = summary_v["mean"]
                 with open(out / "val.jsonl", "a") as fh:
                     fh.write(json.dumps({"step": step, "epoch": epoch, **val}) + "\n")
-                _log(f"val after step {step}: PIR {val['PIR']:.1f} IR {val['IR']:.1f} FMR {val['FMR']:.1f} "
-                     f"RR {val['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
+                _log(f"val after step {step}: PIR {val['PIR']:.1f} (hub {val['HUB']:.0f}) IR {val['IR']:.1f} "
+                     f"FMR {val['FMR']:.1f} RR {val['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
                 if writer is not None:
                     for k in ("IR", "FMR", "RR"):
                         writer.add_scalar(f"val/{k}", val[k], step)

@@ -36,7 +36,7 @@ loss:
   fine_samples: 256
 train:
   epochs: 20
-  lr: 0.0005
+  lr: 0.0001               # the peers' value; 5e-4 collapsed the coarse features into one hub node (docs/stage1.md)
   lr_decay: 0.95
   weight_decay: 0.000001
   grad_clip: 10.0

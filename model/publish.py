@@ -1,9 +1,11 @@
 """Publish a trained checkpoint for committing: model weights only (optionally float16) + JSON card.
 
-    python -m model.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT]
+    python -m model.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT] [--data TEXT] [--command TEXT]
+        [--eval NAME=EVAL.json ...]
 
-writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the card: resolved config, stage, step, epoch,
-val metrics, dtype, sha256 of the weights). ``model.inference.load_checkpoint`` reads it back
+writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resolved config, stage, step,
+epoch, val metrics, dtype, sha256 of the weights, and what it was trained on / with, plus the mean and
+per-scene numbers of the given ``grip eval`` JSONs). ``model.inference.load_checkpoint`` reads it back
 (float16 weights are cast to float32).
 """
 
@@ -15,7 +17,10 @@ import json
 from pathlib import Path
 
 
-def publish(src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None) -> Path:
+def publish(
+    src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None,
+    data: str | None = None, command: str | None = None, evals: dict[str, Path] | None = None,
+) -> Path:  # fmt: skip
     from safetensors.torch import load_file, save_file
 
     from model.inference import checkpoint_paths
@@ -30,10 +35,17 @@ def publish(src: str | Path, out_prefix: str | Path, *, half: bool = True, note:
     path = out.with_suffix(".safetensors")
     save_file(tensors, str(path))
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    keep = {k: card.get(k) for k in ("stage", "step", "epoch", "metrics", "best", "config", "format")}
+    keys = ("stage", "step", "epoch", "metrics", "best", "config", "format", "stage1", "stage1_checkpoint")
+    keep = {k: card[k] for k in keys if k in card}
     keep.update(dtype="float16" if half else "float32", sha256=digest, source=str(src))
-    if note:
-        keep["note"] = note
+    for key, value in (("note", note), ("data", data), ("command", command)):
+        if value:
+            keep[key] = value
+    if evals:
+        keep["evaluations"] = {}
+        for name, path in evals.items():
+            ev = json.loads(Path(path).read_text())
+            keep["evaluations"][name] = {k: ev.get(k) for k in ("mean", "scenes", "rr_curve", "config")}
     out.with_suffix(".json").write_text(json.dumps(keep, indent=1))
     return path
 
@@ -44,8 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out_prefix")
     parser.add_argument("--half", action="store_true")
     parser.add_argument("--note", default=None)
+    parser.add_argument("--data", default=None, help="what it was trained on (and how to regenerate it)")
+    parser.add_argument("--command", default=None, help="the training command")
+    parser.add_argument("--eval", action="append", default=[], metavar="NAME=EVAL.json",
+                        help="attach a grip eval JSON's numbers under NAME (repeatable)")  # fmt: skip
     args = parser.parse_args(argv)
-    path = publish(args.src, args.out_prefix, half=args.half, note=args.note)
+    evals = {}
+    for item in args.eval:
+        name, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            parser.error(f"--eval {item!r}: expected NAME=EXISTING_FILE.json")
+        evals[name] = Path(path)
+    path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,
+                   command=args.command, evals=evals)  # fmt: skip
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")
     return 0
 

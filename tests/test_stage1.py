@@ -190,3 +190,19 @@ def test_output_features_ignore_a_shared_component(cfg):
     scaled = y.clone()
     scaled[0] *= 1000.0
     torch.testing.assert_close(net.unit(y), net.unit(scaled), atol=1e-5, rtol=1e-5)
+
+
+def test_coarse_stats_hub_and_rank_on_hand_made_features():
+    from model.coarse_check import coarse_stats
+
+    eye = np.eye(4, dtype=np.float32)
+    overlaps = np.eye(4, dtype=np.float32)  # patch i overlaps node i
+    masks = np.ones(4, bool), np.ones(4, bool)
+    perfect = coarse_stats(eye, eye, overlaps, *masks)
+    assert perfect["hub"] == 0.25 and perfect["rank"] == 0.0
+    hub_nodes = np.tile(np.array([[1.0, 0.0, 0.0, 0.0]], np.float32), (4, 1))
+    hub_nodes[1:] = eye[1:] * 0.0 + np.array([0.0, 0.0, 0.0, 1.0])  # node 0 is everyone's nearest
+    img = np.full((4, 4), 0.5, np.float32)
+    img[:, 0] = 1.0
+    collapsed = coarse_stats(img / np.linalg.norm(img, axis=1, keepdims=True), hub_nodes, overlaps, *masks)
+    assert collapsed["hub"] == 1.0 and collapsed["rank"] > 0.0

@@ -55,5 +55,5 @@ stage2:
   num_frequencies: 10
   fusion_dim: 128
   t0_source: perturbed  # ground truth x random motion (cached = stage 1's T0; not useful until stage 1 registers)
-  t0_rotation_deg: 10.0
-  t0_translation: 0.2
+  t0_rotation_deg: 5.0     # T0 error of a stage 1 that mostly registers (10 deg / 20 cm left 12 % of val T0 < 10 cm)
+  t0_translation: 0.1

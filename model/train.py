@@ -1,7 +1,10 @@
 """Stage-1 trainer: Adam, lr x decay per epoch, gradient clipping, safetensors + JSON checkpoints,
 ``--resume``, CSV (and TensorBoard when installed) logs, per-epoch validation (IR / FMR / RR via
 grip.metrics), best checkpoint chosen on the val split only. DDP with ``torchrun`` (gloo) works: each
-rank trains on its shard of the pairs, rank 0 validates and writes.
+rank trains on its shard of the pairs, rank 0 validates and writes. The loop itself
+(:func:`run_training`) is the stage-2 trainer's too (model.train_stage2): each stage passes a
+:class:`StageLoop` with its network and optimiser, one step (losses and log.csv fields), its validation
+and which val metrics are better.
 
 Run folder layout: ``config.json`` (resolved), ``log.csv``, ``val.jsonl`` (one line per validation),
 ``last.{safetensors,json}`` (model + optimizer, for --resume), ``best.{safetensors,json}`` (model only).
@@ -15,6 +18,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +32,7 @@ from grip import metrics
 from grip.errors import GripInputError
 from grip.pyramid import calibrate_neighbor_limits
 from model import losses
-from model.config import ModelConfig, config_to_dict
+from model.config import ModelConfig, config_from_dict, config_to_dict
 from model.data import PairDataset, Sample, compute_targets, load_pair_arrays, subset
 from model.inference import Registration, pair_result, register_sample, torch_inputs
 from model.stage1 import Stage1Net, count_parameters
@@ -196,7 +200,252 @@ def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
     return key(new) > key(old)
 
 
-# ----------------------------------------------------------------------------- the loop
+# ----------------------------------------------------------------------------- the loop both stages run
+@dataclass
+class TrainState:
+    """Where a run stands (the ``last`` card's fields): optimiser steps, the epoch, the steps done in it and
+    the best val metrics so far."""
+
+    step: int = 0
+    epoch: int = 0
+    epoch_step: int = 0
+    best: dict[str, Any] | None = None
+
+
+@dataclass
+class ValReport:
+    """One validation: ``metrics`` (val.jsonl fields, the checkpoints' "metrics", "best" when better),
+    ``text`` (the log line after "val after step N: ") and ``extra`` (more val.jsonl fields)."""
+
+    metrics: dict[str, Any]
+    text: str
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+# one training step: (sample, pair index, epoch) -> (losses with "loss" / "coarse" / "fine", more log fields)
+StepFn = Callable[[Sample, int, int], tuple[dict[str, Tensor], dict[str, Any]]]
+
+
+@dataclass
+class StageLoop:
+    """What :func:`run_training` needs of a stage. ``card``: the first checkpoint-card fields ({"stage": 1},
+    {"stage": 2, "stage1": ...}); ``net``: what the checkpoints hold; ``optimizer``: its parameters are the
+    trained and clipped ones; ``validate``: None without a val split (then best = last at each epoch end);
+    ``better(new, best)``: whether new val metrics beat the best; ``parameters``: summary.json's count;
+    ``desc``: the progress bar's label before the epoch number."""
+
+    card: dict[str, Any]
+    net: nn.Module
+    optimizer: torch.optim.Optimizer
+    step: StepFn
+    log_fields: list[str]
+    validate: Callable[[], ValReport] | None
+    better: Callable[[dict[str, Any], dict[str, Any] | None], bool]
+    parameters: int
+    desc: str = "epoch"
+
+
+def resume_config(cfg: ModelConfig, last: Path) -> tuple[ModelConfig, dict[str, Any]]:
+    """``--resume``: the run's own config from the card of ``last``, with ``cfg``'s train.max_hours (the
+    caller's time budget applies to the resumed run), and the card."""
+    if not last.is_file():
+        raise GripInputError(str(last), "--resume: no last checkpoint in the run folder", code="not_found")
+    card = json.loads(last.with_suffix(".json").read_text())
+    run_cfg = config_from_dict(card["config"], str(last))
+    return run_cfg.replace(train=dataclasses.replace(run_cfg.train, max_hours=cfg.train.max_hours)), card
+
+
+def restore_state(last: Path, net: nn.Module, optimizer: torch.optim.Optimizer) -> TrainState:
+    """Load the model and optimiser of ``last`` and return where that run stood."""
+    card = load_training_state(last, net, optimizer)
+    return TrainState(int(card["step"]), int(card["epoch"]), int(card.get("epoch_step", 0)), card.get("best"))
+
+
+def load_val_set(bench: str | Path, cfg: ModelConfig) -> PairDataset | None:
+    """The val split (evaluation samples), or None (logged) when the benchmark has none."""
+    try:
+        return PairDataset(bench, "val", cfg, train=False)
+    except GripInputError:
+        _log("no val split: validation skipped")
+        return None
+
+
+def write_run_config(out: Path, cfg: ModelConfig) -> None:
+    """Create the run folder and write its resolved ``config.json``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+
+
+def epoch_order(
+    num_pairs: int, steps_per_epoch: int, seed: int, epoch: int, epoch_step: int, dist_info: DistInfo
+) -> np.ndarray:
+    """The pair indices this rank visits in ``epoch`` from its step ``epoch_step`` on: a permutation seeded
+    by (seed, epoch), repeated or cut to ``steps_per_epoch`` steps per rank and dealt to the ranks in turn."""
+    perm = np.random.default_rng([seed, epoch]).permutation(num_pairs)
+    order = np.resize(perm, steps_per_epoch * dist_info.world)[dist_info.rank :: dist_info.world]
+    return order[epoch_step:]
+
+
+class CsvLog:
+    """``log.csv``: a new file with a header unless ``append`` and the file exists; flushed after each row."""
+
+    def __init__(self, path: Path, fields: list[str], append: bool):
+        new = not path.is_file() or not append
+        self.file = open(path, "w" if new else "a", newline="")
+        self.csv = csv.DictWriter(self.file, fieldnames=fields)
+        if new:
+            self.csv.writeheader()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self.csv.writerow(row)
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _summary_writer(out: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(str(out / "tb"))
+    except Exception:  # tensorboard is optional
+        return None
+
+
+def _stop_together(want_stop: bool, dist_info: DistInfo) -> bool:
+    """Whether any rank wants to stop (all ranks stop at the same step)."""
+    if dist_info.world <= 1:
+        return want_stop
+    import torch.distributed as dist
+
+    flag = torch.tensor([1.0 if want_stop else 0.0])
+    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+    return bool(flag.item() > 0)
+
+
+def run_training(
+    stage: StageLoop, cfg: ModelConfig, out: Path, train_set: PairDataset, state: TrainState, *,
+    resume: bool, max_steps: int | None, quiet: bool, dist_info: DistInfo | None = None,
+    tensorboard: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    """The epochs of a run from ``state`` (updated in place): lr = train.lr x lr_decay^epoch, the seeded
+    order of :func:`epoch_order`, ``stage.step``, backward, gradient clipping and Adam step; ``log.csv`` every
+    train.log_every steps; ``last`` every train.save_every steps; stops at ``max_steps`` / train.max_hours.
+    After each epoch (or the stop): validation (``val.jsonl``, ``best`` when ``stage.better``) and ``last``.
+    Rank 0 logs, validates and writes. Returns the summary, written to ``summary.json``."""
+    dist_info = dist_info or DistInfo()
+    tc = cfg.train
+    optimizer = stage.optimizer
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    writer = _summary_writer(out) if tensorboard and dist_info.main else None
+    log = CsvLog(out / "log.csv", stage.log_fields, append=resume) if dist_info.main else None
+    steps_per_epoch = max(1, (tc.steps_per_epoch or len(train_set)) // dist_info.world)
+    t_start = time.time()
+    stop = False
+    from tqdm import tqdm
+
+    summary: dict[str, Any] = {"parameters": stage.parameters}
+    step_times: list[float] = []
+    s = state
+
+    def checkpoint(kind: str, val: dict[str, Any] | None = None) -> None:
+        c = {**stage.card, "step": s.step, "epoch": s.epoch, "epoch_step": s.epoch_step, "best": s.best,
+             "metrics": val, "time": time.time()}  # fmt: skip
+        save_checkpoint(out / f"{kind}.safetensors", stage.net, cfg, c, optimizer if kind == "last" else None)
+
+    while s.epoch < tc.epochs and not stop:
+        lr = tc.lr * tc.lr_decay**s.epoch
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        train_set.set_epoch(s.epoch)
+        order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
+        loader = torch.utils.data.DataLoader(
+            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
+            num_workers=tc.num_workers, persistent_workers=False,
+        )  # fmt: skip
+        bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
+                   disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
+        t_data = time.time()
+        for index, sample in zip(order.tolist(), loader):
+            data_s = time.time() - t_data
+            t0 = time.time()
+            out_losses, fields = stage.step(sample, int(index), s.epoch)
+            optimizer.zero_grad(set_to_none=True)
+            out_losses["loss"].backward()
+            if tc.grad_clip and tc.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+            optimizer.step()
+            s.step += 1
+            s.epoch_step += 1
+            step_s = time.time() - t0
+            step_times.append(step_s)
+            bar.update(1)
+            vals = {k: float(v.detach()) for k, v in out_losses.items()}
+            if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
+                log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
+                           "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
+                           **fields})  # fmt: skip
+                if writer is not None:
+                    for k, v in vals.items():
+                        writer.add_scalar(f"train/{k}", v, s.step)
+                bar.set_postfix(
+                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
+                )
+            if dist_info.main and tc.save_every and s.step % tc.save_every == 0:
+                checkpoint("last")
+            want_stop = (max_steps is not None and s.step >= max_steps) or (
+                tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600
+            )
+            if _stop_together(want_stop, dist_info):
+                stop = True
+                break
+            t_data = time.time()
+        bar.close()
+        epoch_done = s.epoch_step >= steps_per_epoch
+        if epoch_done:
+            s.epoch += 1
+            s.epoch_step = 0
+        if dist_info.main:
+            val = None
+            if stage.validate is not None and (epoch_done or stop):
+                t_v = time.time()
+                report = stage.validate()
+                val = report.metrics
+                with open(out / "val.jsonl", "a") as fh:
+                    fh.write(json.dumps({"step": s.step, "epoch": s.epoch, **val, **report.extra}) + "\n")
+                _log(f"val after step {s.step}: {report.text} ({time.time() - t_v:.0f} s)")
+                if writer is not None:
+                    for k in ("IR", "FMR", "RR"):
+                        writer.add_scalar(f"val/{k}", val[k], s.step)
+                if stage.better(val, s.best):
+                    s.best = dict(val, step=s.step, epoch=s.epoch)
+                    checkpoint("best", val)
+            elif stage.validate is None:
+                checkpoint("best")
+            checkpoint("last", val)
+        if dist_info.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+    if log is not None:
+        log.close()
+    if writer is not None:
+        writer.close()
+    summary.update(
+        steps=s.step, epochs=s.epoch, best=s.best, hours=(time.time() - t_start) / 3600,
+        median_step_s=float(np.median(step_times)) if step_times else None,
+    )  # fmt: skip
+    if dist_info.main:
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+# ----------------------------------------------------------------------------- the stage-1 trainer
+LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s", "data_s", "points",
+              "nodes", "gt"]  # fmt: skip
+
+
 def train_stage1(
     cfg: ModelConfig, bench: str | Path, out: str | Path, *, resume: bool = False, init: str | None = None,
     max_steps: int | None = None, quiet: bool = False,
@@ -204,32 +453,15 @@ def train_stage1(
     """Train stage 1 on ``bench`` into ``out``. Returns a summary (steps, best val metrics, timing)."""
     dist_info = _init_distributed()
     out = Path(out)
-    tc = cfg.train
-    torch.manual_seed(tc.seed)
-    train_set = PairDataset(bench, "train", cfg, train=True, seed=tc.seed)
+    torch.manual_seed(cfg.train.seed)
+    train_set = PairDataset(bench, "train", cfg, train=True, seed=cfg.train.seed)
     if len(train_set) == 0:
         raise GripInputError(str(bench), "the train split has no pairs", field="train")
     last = out / "last.safetensors"
-    card: dict[str, Any] = {}
-    if resume:
-        if not last.is_file():
-            raise GripInputError(
-                str(last), "--resume: no last checkpoint in the run folder", code="not_found"
-            )
-        from model.config import config_from_dict
-
-        wanted_hours = cfg.train.max_hours  # the caller's time budget applies to the resumed run
-        cfg = config_from_dict(json.loads(last.with_suffix(".json").read_text())["config"], str(last))
-        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=wanted_hours))
-        tc = cfg.train
-    else:
-        cfg = calibrate(cfg, train_set)
+    cfg = resume_config(cfg, last)[0] if resume else calibrate(cfg, train_set)
+    tc = cfg.train
     train_set.cfg = cfg
-    val_set = None
-    try:
-        val_set = PairDataset(bench, "val", cfg, train=False)
-    except GripInputError:
-        _log("no val split: validation skipped")
+    val_set = load_val_set(bench, cfg)
     net = Stage1Net(cfg)
     if init and not resume:
         from model.inference import load_checkpoint
@@ -238,162 +470,32 @@ def train_stage1(
         net.load_state_dict(src.state_dict())
     wrapper: nn.Module = Stage1Training(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-    step, epoch, epoch_step, best = 0, 0, 0, None
-    if resume:
-        card = load_training_state(last, net, optimizer)
-        step, epoch, epoch_step = int(card["step"]), int(card["epoch"]), int(card.get("epoch_step", 0))
-        best = card.get("best")
+    state = restore_state(last, net, optimizer) if resume else TrainState()
     if dist_info.world > 1:
         wrapper = nn.parallel.DistributedDataParallel(wrapper)
     if dist_info.main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+        write_run_config(out, cfg)
         _log(f"stage 1 '{cfg.name}': {count_parameters(net):,} parameters, {len(train_set)} train pairs, "
              f"neighbor limits {cfg.point.neighbor_limits}, world {dist_info.world}")  # fmt: skip
-    writer = None
-    if dist_info.main:
-        try:
-            from torch.utils.tensorboard import SummaryWriter
 
-            writer = SummaryWriter(str(out / "tb"))
-        except Exception:  # tensorboard is optional
-            writer = None
-    log_path = out / "log.csv"
-    fields = [
-        "step",
-        "epoch",
-        "loss",
-        "coarse",
-        "fine",
-        "spread",
-        "lr",
-        "step_s",
-        "data_s",
-        "points",
-        "nodes",
-        "gt",
-    ]
-    log_file = None
-    if dist_info.main:
-        new = not log_path.is_file() or not resume
-        log_file = open(log_path, "w" if new else "a", newline="")
-        log_csv = csv.DictWriter(log_file, fieldnames=fields)
-        if new:
-            log_csv.writeheader()
-    steps_per_epoch = tc.steps_per_epoch or len(train_set)
-    steps_per_epoch = max(1, steps_per_epoch // dist_info.world)
-    t_start = time.time()
-    stop = False
-    from tqdm import tqdm
+    def step(sample: Sample, index: int, epoch: int) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        out_losses = wrapper(torch_inputs(sample), target_tensors(sample))
+        sizes = {"points": len(sample.pyramid.points[0]), "nodes": len(sample.pyramid.points[-1]),
+                 "gt": len(sample.targets["gt_pixel"])}  # fmt: skip
+        return out_losses, sizes
 
-    summary: dict[str, Any] = {"parameters": count_parameters(net)}
-    step_times: list[float] = []
+    def validation() -> ValReport:
+        val = validate(net, cfg, val_set, tc.val_pairs)["mean"]
+        text = (f"PIR {val['PIR']:.1f} (hub {val['HUB']:.0f}) IR {val['IR']:.1f} FMR {val['FMR']:.1f} "
+                f"RR {val['RR']:.1f}")  # fmt: skip
+        return ValReport(val, text)
 
-    def checkpoint(kind: str, val: dict[str, Any] | None = None) -> None:
-        c = {"stage": 1, "step": step, "epoch": epoch, "epoch_step": epoch_step, "best": best,
-             "metrics": val, "time": time.time()}  # fmt: skip
-        save_checkpoint(out / f"{kind}.safetensors", net, cfg, c, optimizer if kind == "last" else None)
-
-    while epoch < tc.epochs and not stop:
-        lr = tc.lr * tc.lr_decay**epoch
-        for g in optimizer.param_groups:
-            g["lr"] = lr
-        train_set.set_epoch(epoch)
-        perm = np.random.default_rng([tc.seed, epoch]).permutation(len(train_set))
-        order = np.resize(perm, steps_per_epoch * dist_info.world)[dist_info.rank :: dist_info.world]
-        order = order[epoch_step:]
-        loader = torch.utils.data.DataLoader(
-            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
-            num_workers=tc.num_workers, persistent_workers=False,
-        )  # fmt: skip
-        bar = tqdm(total=steps_per_epoch, initial=epoch_step, desc=f"epoch {epoch}", disable=quiet or None,
-                   mininterval=5.0, file=sys.stderr)  # fmt: skip
-        t_data = time.time()
-        for sample in loader:
-            data_s = time.time() - t_data
-            t0 = time.time()
-            inputs = torch_inputs(sample)
-            out_losses = wrapper(inputs, target_tensors(sample))
-            optimizer.zero_grad(set_to_none=True)
-            out_losses["loss"].backward()
-            if tc.grad_clip and tc.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)
-            optimizer.step()
-            step += 1
-            epoch_step += 1
-            step_s = time.time() - t0
-            step_times.append(step_s)
-            bar.update(1)
-            vals = {k: float(v.detach()) for k, v in out_losses.items()}
-            if dist_info.main and (step % tc.log_every == 0 or step == 1):
-                row = {"step": step, "epoch": epoch, **{k: round(v, 5) for k, v in vals.items()}, "lr": lr,
-                       "step_s": round(step_s, 4), "data_s": round(data_s, 4),
-                       "points": len(sample.pyramid.points[0]), "nodes": len(sample.pyramid.points[-1]),
-                       "gt": len(sample.targets["gt_pixel"])}  # fmt: skip
-                log_csv.writerow(row)
-                log_file.flush()
-                if writer is not None:
-                    for k, v in vals.items():
-                        writer.add_scalar(f"train/{k}", v, step)
-                bar.set_postfix(
-                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
-                )
-            if dist_info.main and tc.save_every and step % tc.save_every == 0:
-                checkpoint("last")
-            want_stop = (max_steps is not None and step >= max_steps) or (
-                tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600
-            )
-            if dist_info.world > 1:  # all ranks stop at the same step
-                import torch.distributed as dist
-
-                flag = torch.tensor([1.0 if want_stop else 0.0])
-                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                want_stop = bool(flag.item() > 0)
-            if want_stop:
-                stop = True
-                break
-            t_data = time.time()
-        bar.close()
-        epoch_done = epoch_step >= steps_per_epoch
-        if epoch_done:
-            epoch += 1
-            epoch_step = 0
-        val = None
-        if dist_info.main:
-            if val_set is not None and (epoch_done or stop):
-                t_v = time.time()
-                summary_v = validate(net, cfg, val_set, tc.val_pairs)
-                val = summary_v["mean"]
-                with open(out / "val.jsonl", "a") as fh:
-                    fh.write(json.dumps({"step": step, "epoch": epoch, **val}) + "\n")
-                _log(f"val after step {step}: PIR {val['PIR']:.1f} (hub {val['HUB']:.0f}) IR {val['IR']:.1f} "
-                     f"FMR {val['FMR']:.1f} RR {val['RR']:.1f} ({time.time() - t_v:.0f} s)")  # fmt: skip
-                if writer is not None:
-                    for k in ("IR", "FMR", "RR"):
-                        writer.add_scalar(f"val/{k}", val[k], step)
-                if _better(val, best):
-                    best = dict(val, step=step, epoch=epoch)
-                    checkpoint("best", val)
-            elif val_set is None:
-                checkpoint("best")
-            checkpoint("last", val)
-        if dist_info.world > 1:
-            import torch.distributed as dist
-
-            dist.barrier()
-    if log_file is not None:
-        log_file.close()
-    if writer is not None:
-        writer.close()
-    summary.update(
-        steps=step,
-        epochs=epoch,
-        best=best,
-        hours=(time.time() - t_start) / 3600,
-        median_step_s=float(np.median(step_times)) if step_times else None,
-    )
-    if dist_info.main:
-        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    stage = StageLoop(
+        card={"stage": 1}, net=net, optimizer=optimizer, step=step, log_fields=LOG_FIELDS,
+        validate=None if val_set is None else validation, better=_better, parameters=count_parameters(net),
+    )  # fmt: skip
+    summary = run_training(stage, cfg, out, train_set, state, resume=resume, max_steps=max_steps, quiet=quiet,
+                           dist_info=dist_info, tensorboard=True)  # fmt: skip
     if dist_info.world > 1:
         import torch.distributed as dist
 

@@ -14,13 +14,13 @@ T0 per training pair (``stage2.t0_source``; ground truth is used here, in the tr
 
 Run folder: as stage 1 (``config.json``, ``log.csv``, ``val.jsonl``, ``last`` / ``best`` checkpoints in the
 grip-checkpoint-v1 format of model.train, holding the whole :class:`model.stage2.GripNet` and a card with
-``"stage": 2`` and the stage-1 checkpoint it started from). Single process (no DDP).
+``"stage": 2`` and the stage-1 checkpoint it started from), written by the loop both stages run
+(model.train.run_training). Single process (no DDP).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import os
@@ -36,13 +36,24 @@ from torch import Tensor, nn
 from grip import geometry, metrics
 from grip.errors import GripInputError
 from model import losses
-from model.config import ModelConfig, Stage2Config, config_from_dict, config_to_dict, load_config
+from model.config import ModelConfig, Stage2Config, config_from_dict, load_config
 from model.data import PairDataset, Sample
 from model.inference import load_checkpoint, register_sample, torch_inputs
 from model.inference_stage2 import evaluate_sample_stage2, perturbed_pose
 from model.stage1 import Stage1Net, count_parameters
 from model.stage2 import GripNet, coarse_intrinsics
-from model.train import _identity, _log, load_training_state, save_checkpoint, target_tensors
+from model.train import (
+    StageLoop,
+    TrainState,
+    ValReport,
+    _log,
+    load_val_set,
+    restore_state,
+    resume_config,
+    run_training,
+    target_tensors,
+    write_run_config,
+)
 
 _T0_SEED_TAG = 2  # decorrelates the T0 perturbation from the data loader's augmentation stream
 
@@ -191,7 +202,7 @@ def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
     return key(new) > key(old)
 
 
-# ----------------------------------------------------------------------------- the loop
+# ----------------------------------------------------------------------------- the trainer
 LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "alpha", "visible", "t0_source", "t0_rre", "t0_rte",
               "lr", "step_s", "data_s"]  # fmt: skip
 
@@ -204,16 +215,8 @@ def train_stage2(
     folder; default ``cfg.stage2.stage1``). Returns a summary (steps, best val metrics, timing)."""
     out = Path(out)
     last = out / "last.safetensors"
-    card: dict[str, Any] = {}
     if resume:
-        if not last.is_file():
-            raise GripInputError(
-                str(last), "--resume: no last checkpoint in the run folder", code="not_found"
-            )
-        wanted_hours = cfg.train.max_hours
-        card = json.loads(last.with_suffix(".json").read_text())
-        cfg = config_from_dict(card["config"], str(last))
-        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=wanted_hours))
+        cfg, card = resume_config(cfg, last)
         stage1_path = card.get("stage1")
         net = GripNet(cfg)  # weights come from the checkpoint
     else:
@@ -230,21 +233,12 @@ def train_stage2(
     train_set = PairDataset(bench, "train", cfg, train=True, seed=tc.seed)
     if len(train_set) == 0:
         raise GripInputError(str(bench), "the train split has no pairs", field="train")
-    val_set = None
-    try:
-        val_set = PairDataset(bench, "val", cfg, train=False)
-    except GripInputError:
-        _log("no val split: validation skipped")
+    val_set = load_val_set(bench, cfg)
     optimizer = torch.optim.Adam(net.stage2.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
-    step, epoch, epoch_step, best = 0, 0, 0, None
-    if resume:
-        card = load_training_state(last, net, optimizer)
-        step, epoch, epoch_step = int(card["step"]), int(card["epoch"]), int(card.get("epoch_step", 0))
-        best = card.get("best")
+    state = restore_state(last, net, optimizer) if resume else TrainState()
     net.train()
     wrapper = Stage2Training(net)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=1))
+    write_run_config(out, cfg)
     cache = None
     if sc.t0_source == "cached":
         cache_path = Path(sc.t0_cache) if sc.t0_cache else out / "t0_cache.jsonl"
@@ -258,113 +252,36 @@ def train_stage2(
             _log(f"stage-1 T0 cache: {ok}/{len(cache)} pairs registered ({took:.0f} s) -> {cache_path}")
     _log(f"stage 2 '{cfg.name}': {count_parameters(net.stage2):,} trainable parameters, stage 1 "
          f"{stage1_path} frozen, {len(train_set)} train pairs, T0 {sc.t0_source}")  # fmt: skip
-    log_path = out / "log.csv"
-    new_log = not log_path.is_file() or not resume
-    log_file = open(log_path, "w" if new_log else "a", newline="")
-    log_csv = csv.DictWriter(log_file, fieldnames=LOG_FIELDS)
-    if new_log:
-        log_csv.writeheader()
-    steps_per_epoch = max(1, tc.steps_per_epoch or len(train_set))
     stride = cfg.image.coarse_stride
-    t_start = time.time()
-    stop = False
-    summary: dict[str, Any] = {"parameters": count_parameters(net.stage2)}
-    step_times: list[float] = []
-    from tqdm import tqdm
 
-    def checkpoint(kind: str, val: dict[str, Any] | None = None) -> None:
-        c = {"stage": 2, "stage1": None if stage1_path is None else str(stage1_path), "step": step,
-             "epoch": epoch, "epoch_step": epoch_step, "best": best, "metrics": val,
-             "time": time.time()}  # fmt: skip
-        save_checkpoint(out / f"{kind}.safetensors", net, cfg, c, optimizer if kind == "last" else None)
-
-    while epoch < tc.epochs and not stop:
-        lr = tc.lr * tc.lr_decay**epoch
-        for g in optimizer.param_groups:
-            g["lr"] = lr
-        train_set.set_epoch(epoch)
-        order = np.resize(
-            np.random.default_rng([tc.seed, epoch]).permutation(len(train_set)), steps_per_epoch
+    def step(sample: Sample, index: int, epoch: int) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        rng = np.random.default_rng([tc.seed, epoch, index, _T0_SEED_TAG])
+        T_init, source = training_initial_pose(
+            sample, train_set.pairs[index].T_camera_from_cloud, sc, rng, cache
         )
-        order = order[epoch_step:]
-        loader = torch.utils.data.DataLoader(
-            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
-            num_workers=tc.num_workers, persistent_workers=False,
-        )  # fmt: skip
-        bar = tqdm(total=steps_per_epoch, initial=epoch_step, desc=f"stage 2 epoch {epoch}",
-                   disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
-        t_data = time.time()
-        for index, sample in zip(order.tolist(), loader):
-            data_s = time.time() - t_data
-            t0 = time.time()
-            rng = np.random.default_rng([tc.seed, epoch, int(index), _T0_SEED_TAG])
-            T_init, source = training_initial_pose(
-                sample, train_set.pairs[int(index)].T_camera_from_cloud, sc, rng, cache
-            )
-            rre, rte = pose_errors(sample.T_camera_from_cloud, T_init)
-            K_c = coarse_intrinsics(sample.K_input, stride)
-            out_losses = wrapper(
-                torch_inputs(sample), K_c, torch.tensor(T_init, dtype=torch.float32), target_tensors(sample)
-            )
-            optimizer.zero_grad(set_to_none=True)
-            out_losses["loss"].backward()
-            if tc.grad_clip and tc.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(net.stage2.parameters(), tc.grad_clip)
-            optimizer.step()
-            step += 1
-            epoch_step += 1
-            step_s = time.time() - t0
-            step_times.append(step_s)
-            bar.update(1)
-            vals = {k: float(v.detach()) for k, v in out_losses.items()}
-            if step % tc.log_every == 0 or step == 1:
-                row = {"step": step, "epoch": epoch, **{k: round(v, 5) for k, v in vals.items()}}
-                row.update(t0_source=source, t0_rre=round(rre, 3), t0_rte=round(rte, 4), lr=lr,
-                           step_s=round(step_s, 4), data_s=round(data_s, 4))  # fmt: skip
-                log_csv.writerow(row)
-                log_file.flush()
-                bar.set_postfix(
-                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
-                )
-            if tc.save_every and step % tc.save_every == 0:
-                checkpoint("last")
-            if (max_steps is not None and step >= max_steps) or (
-                tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600
-            ):
-                stop = True
-                break
-            t_data = time.time()
-        bar.close()
-        epoch_done = epoch_step >= steps_per_epoch
-        if epoch_done:
-            epoch += 1
-            epoch_step = 0
-        val = None
-        if val_set is not None and (epoch_done or stop):
-            t_v = time.time()
-            both = validate_stage2(net, cfg, val_set, tc.val_pairs)
-            val = both["stage2"]
-            extra = {k: both[k] for k in ("stage1", "t0", "t0_RR") if k in both}
-            with open(out / "val.jsonl", "a") as fh:
-                fh.write(json.dumps({"step": step, "epoch": epoch, **val, **extra}) + "\n")
-            s1 = both["stage1"]
-            ref = (f"stage 1 IR {s1['IR']:.1f} RR {s1['RR']:.1f}" if s1 is not None
-                   else f"perturbed T0 RR {both.get('t0_RR', 0.0):.1f}")  # fmt: skip
-            _log(f"val after step {step}: stage 2 IR {val['IR']:.1f} RR {val['RR']:.1f} | {ref} "
-                 f"({time.time() - t_v:.0f} s)")  # fmt: skip
-            if _better(val, best):
-                best = dict(val, step=step, epoch=epoch)
-                checkpoint("best", val)
-        elif val_set is None:
-            checkpoint("best")
-        checkpoint("last", val)
-    log_file.close()
-    summary.update(
-        steps=step, epochs=epoch, best=best, hours=(time.time() - t_start) / 3600,
-        median_step_s=float(np.median(step_times)) if step_times else None,
+        rre, rte = pose_errors(sample.T_camera_from_cloud, T_init)
+        K_c = coarse_intrinsics(sample.K_input, stride)
+        out_losses = wrapper(
+            torch_inputs(sample), K_c, torch.tensor(T_init, dtype=torch.float32), target_tensors(sample)
+        )
+        return out_losses, {"t0_source": source, "t0_rre": round(rre, 3), "t0_rte": round(rte, 4)}
+
+    def validation() -> ValReport:
+        both = validate_stage2(net, cfg, val_set, tc.val_pairs)
+        val = both["stage2"]
+        extra = {k: both[k] for k in ("stage1", "t0", "t0_RR") if k in both}
+        s1 = both["stage1"]
+        ref = (f"stage 1 IR {s1['IR']:.1f} RR {s1['RR']:.1f}" if s1 is not None
+               else f"perturbed T0 RR {both.get('t0_RR', 0.0):.1f}")  # fmt: skip
+        return ValReport(val, f"stage 2 IR {val['IR']:.1f} RR {val['RR']:.1f} | {ref}", extra)
+
+    stage = StageLoop(
+        card={"stage": 2, "stage1": None if stage1_path is None else str(stage1_path)}, net=net,
+        optimizer=optimizer, step=step, log_fields=LOG_FIELDS, better=_better,
+        validate=None if val_set is None else validation, parameters=count_parameters(net.stage2),
+        desc="stage 2 epoch",
     )  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return summary
+    return run_training(stage, cfg, out, train_set, state, resume=resume, max_steps=max_steps, quiet=quiet)
 
 
 def run(args: argparse.Namespace) -> int:

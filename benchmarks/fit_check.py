@@ -1,0 +1,104 @@
+"""Can the model fit a few fixed pairs? A sanity check that the whole path (targets, losses, matching, PnP)
+can learn, separate from how fast it generalises.
+
+Stage 1: Adam on ``--pairs`` train pairs (augmented as in training), then PIR / IR on the same pairs
+without augmentation. Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth, ``--pairs`` val
+pairs; IR / RR of stage 2 on the same pairs.
+
+    python benchmarks/fit_check.py --stage 1 --config configs/cpu-small.yaml --bench data/synth-s2 --steps 120
+    python benchmarks/fit_check.py --stage 2 --config configs/cpu-small.yaml --bench data/synth-s2 \
+        --stage1 runs/s1c-step400/last.safetensors --steps 180 --lr 1e-3
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--stage", type=int, choices=(1, 2), required=True)
+    p.add_argument("--config", required=True)
+    p.add_argument("--bench", required=True)
+    p.add_argument("--stage1", help="stage 2: the frozen stage-1 checkpoint")
+    p.add_argument("--pairs", type=int, default=4)
+    p.add_argument("--steps", type=int, default=120)
+    p.add_argument("--lr", type=float, default=5e-4)
+    p.add_argument("--every", type=int, default=60)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+    from model.config import load_config
+    from model.data import PairDataset, compute_targets
+    from model.inference import load_checkpoint, pair_result, register_sample, torch_inputs
+    from model.train import Stage1Training, calibrate, patch_inlier_ratio, target_tensors
+
+    cfg = load_config(args.config)
+    if args.stage == 1:
+        train_set = PairDataset(args.bench, "train", cfg, train=True)
+        cfg = calibrate(cfg, train_set)
+        train_set.cfg = cfg
+        from model.stage1 import Stage1Net
+
+        net = Stage1Net(cfg)
+        wrapper, params, split = Stage1Training(net), net.parameters(), "train"
+    else:
+        from model.stage2 import GripNet, coarse_intrinsics
+        from model.train_stage2 import Stage2Training, stage2_config
+
+        s1, s1cfg, _ = load_checkpoint(args.stage1)
+        cfg = stage2_config(cfg, s1cfg)
+        net = GripNet(cfg, s1)
+        wrapper, params, split = Stage2Training(net), net.stage2.parameters(), "val"
+    opt = torch.optim.Adam(params, lr=args.lr)
+    eval_set = PairDataset(args.bench, split, cfg, train=False)
+    idx = [int(i) for i in np.linspace(0, len(eval_set) - 1, args.pairs).astype(int)]
+    evals = []
+    for i in idx:
+        s = eval_set[i]
+        s.targets = compute_targets(s, cfg, np.random.default_rng(0))
+        evals.append(s)
+
+    def report(step: int) -> None:
+        net.eval()
+        if args.stage == 1:
+            regs = [register_sample(net, s, cfg) for s in evals]
+            pir = np.mean([patch_inlier_ratio(s, cfg, r) for s, r in zip(evals, regs)])
+            res = [pair_result(s, r) for s, r in zip(evals, regs)]
+            extra = f"PIR {100 * pir:.1f} %"
+        else:
+            from model.inference_stage2 import evaluate_sample_stage2
+
+            res = [evaluate_sample_stage2(net, s, cfg, initial_pose=s.T_camera_from_cloud)[0] for s in evals]
+            extra = "T0 = ground truth"
+        ir = 100 * np.mean([r.inlier_ratio for r in res])
+        rr = 100 * np.mean([r.registered() for r in res])
+        print(f"step {step}: {extra} IR {ir:.2f} % RR {rr:.0f} % ({len(res)} pairs)", flush=True)
+        net.train()
+
+    report(0)
+    for step in range(1, args.steps + 1):
+        if args.stage == 1:
+            train_set.set_epoch(step)
+            s = train_set[idx[step % len(idx)]]
+            out = wrapper(torch_inputs(s), target_tensors(s))
+        else:
+            s = evals[step % len(evals)]
+            K_c = coarse_intrinsics(s.K_input, cfg.image.coarse_stride)
+            T0 = torch.tensor(s.T_camera_from_cloud, dtype=torch.float32)
+            out = wrapper(torch_inputs(s), K_c, T0, target_tensors(s))
+        opt.zero_grad()
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_([q for g in opt.param_groups for q in g["params"]], 10.0)
+        opt.step()
+        if step % args.every == 0 or step == args.steps:
+            report(step)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -43,8 +43,8 @@ def publish(
             keep[key] = value
     if evals:
         keep["evaluations"] = {}
-        for name, path in evals.items():
-            ev = json.loads(Path(path).read_text())
+        for name, eval_path in evals.items():
+            ev = json.loads(Path(eval_path).read_text())
             keep["evaluations"][name] = {k: ev.get(k) for k in ("mean", "scenes", "rr_curve", "config")}
     out.with_suffix(".json").write_text(json.dumps(keep, indent=1))
     return path
@@ -63,10 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     evals = {}
     for item in args.eval:
-        name, sep, path = item.partition("=")
-        if not sep or not Path(path).is_file():
+        name, sep, eval_path = item.partition("=")
+        if not sep or not Path(eval_path).is_file():
             parser.error(f"--eval {item!r}: expected NAME=EXISTING_FILE.json")
-        evals[name] = Path(path)
+        evals[name] = Path(eval_path)
     path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,
                    command=args.command, evals=evals)  # fmt: skip
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")

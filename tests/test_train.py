@@ -94,10 +94,13 @@ def test_train_resume_eval_commands(bench, tmp_path):
     from model.inference import load_checkpoint
     from model.publish import publish
 
-    publish(run, tmp_path / "pub" / "tiny", half=True)
+    weights = publish(run, tmp_path / "pub" / "tiny", half=True, data="toy bench", command="grip train ...",
+                      evals={"toy_test": tmp_path / "merged.json"})  # fmt: skip
+    assert weights == tmp_path / "pub" / "tiny.safetensors"
     full, cfg, _ = load_checkpoint(run)  # the run folder: its best checkpoint, as published
-    half, _, card = load_checkpoint(tmp_path / "pub" / "tiny.safetensors")
+    half, _, card = load_checkpoint(weights)
     assert card["dtype"] == "float16" and len(card["sha256"]) == 64
+    assert card["data"] == "toy bench" and card["evaluations"]["toy_test"]["mean"] == merged["mean"]
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
     sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))
     with torch.no_grad():

@@ -50,16 +50,17 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from model.data import PairDataset, compute_targets
+    from model.data import PairDataset, coarse_overlaps_of
     from model.inference import features_numpy, load_checkpoint
+    from model.train import spread_indices
 
     net, cfg, card = load_checkpoint(args.checkpoint)
     ds = PairDataset(args.bench, args.split, cfg, train=False)
     rows = []
-    for i in np.unique(np.linspace(0, len(ds) - 1, args.pairs).round().astype(int)):
+    for i in spread_indices(len(ds), args.pairs):
         s = ds[int(i)]
         img_c, pcd_c, _, _ = features_numpy(net, s)
-        ov = compute_targets(s, cfg, np.random.default_rng(0))["overlaps"]
+        ov = coarse_overlaps_of(s, cfg)
         rows.append(coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
     print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from grip import metrics
     from model.data import PairDataset
     from model.inference import checkpoint_stage, pair_result, register_sample
-    from model.inference_stage2 import evaluate_sample_stage2, load_any_checkpoint, perturbed_pose
+    from model.inference_stage2 import evaluate_sample_stage2, load_any_checkpoint, perturbed_sample_pose
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -124,9 +124,8 @@ def run(args: argparse.Namespace) -> int:
             continue
         T_init = None
         if noise is not None:
-            centre = sample.eval_points.mean(axis=0) if len(sample.eval_points) else np.zeros(3)
             rng = np.random.default_rng([args.noise_seed, i])
-            T_init = perturbed_pose(sample.T_camera_from_cloud, centre, rng, *noise, exact=True)
+            T_init = perturbed_sample_pose(sample, rng, *noise, exact=True)
             init_rmse.append(
                 metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T_init)
             )

@@ -133,22 +133,36 @@ def prepare_sample(
     return sample
 
 
+def _fine_grid(sample: Sample, cfg: ModelConfig) -> tuple[np.ndarray, int]:
+    """(K_f (3, 3) fine-grid intrinsics, fine cells per coarse cell side) of a sample."""
+    ic = cfg.image
+    return geometry.scale_intrinsics(sample.K_input, ic.fine_stride), ic.coarse_stride // ic.fine_stride
+
+
+def coarse_overlaps_of(sample: Sample, cfg: ModelConfig, owner: np.ndarray | None = None) -> np.ndarray:
+    """Ground-truth patch / node overlaps (M, N_c) of a sample (model.targets.coarse_overlaps); ``owner``
+    (N_0,): each level-0 point's nearest node, computed when not given."""
+    K_f, ratio = _fine_grid(sample, cfg)
+    pts_f, nodes = sample.pyramid.points[0], sample.pyramid.points[-1]
+    if owner is None:
+        owner = tg.nearest_owner(pts_f, nodes)
+    return tg.coarse_overlaps(
+        sample.depth_f, K_f, pts_f, owner, len(nodes), sample.T_camera_from_cloud, ratio, cfg.loss.gt_radius
+    )
+
+
 def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Coarse overlaps and fine candidates (model.targets) of a sample."""
     ic, lc = cfg.image, cfg.loss
-    s_f = ic.fine_stride
-    K_f = geometry.scale_intrinsics(sample.K_input, s_f)
+    K_f, ratio = _fine_grid(sample, cfg)
     # pixel thresholds are given in original-image pixels; the fine grid is coarser by this factor
-    px = ic.input_width / sample.depth.shape[1] / s_f
+    px = ic.input_width / sample.depth.shape[1] / ic.fine_stride
     pts_f, nodes = sample.pyramid.points[0], sample.pyramid.points[-1]
     owner = tg.nearest_owner(pts_f, nodes)
     gt_pix, gt_pt = tg.fine_gt(
         sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, lc.gt_radius, lc.gt_pixels * px
     )
-    ratio = ic.coarse_stride // s_f
-    overlaps = tg.coarse_overlaps(
-        sample.depth_f, K_f, pts_f, owner, len(nodes), sample.T_camera_from_cloud, ratio, lc.gt_radius
-    )
+    overlaps = coarse_overlaps_of(sample, cfg, owner)
     cand = tg.fine_candidates(
         gt_pix, gt_pt, sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, owner, sample.pcd_patch_index,
         ratio, lc.fine_samples, lc.neg_radius, lc.neg_pixels * px, rng,

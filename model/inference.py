@@ -81,10 +81,15 @@ def solve_pose(
     return np.asarray(res.T_camera_from_cloud, np.float64), np.asarray(res.inliers, bool), None
 
 
+def tensors_numpy(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """float32 NumPy copies of tensors (any device, no grad)."""
+    return tuple(t.detach().cpu().float().numpy() for t in tensors)
+
+
 def features_numpy(model: Stage1Net, sample: Sample) -> tuple[np.ndarray, ...]:
     with torch.no_grad():
         outs = model(*torch_inputs(sample, next(model.parameters()).device))
-    return tuple(o.detach().cpu().float().numpy() for o in outs)
+    return tensors_numpy(*outs)
 
 
 def match_and_solve(
@@ -125,12 +130,6 @@ def register_sample(
     """Network + matching + PnP on one sample (:func:`match_and_solve` on the network's features)."""
     feats = features_numpy(model, sample)
     return match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)
-
-
-def evaluate_sample(
-    model: Stage1Net, sample: Sample, cfg: ModelConfig, *, method: str | None = None
-) -> metrics.PairResult:
-    return pair_result(sample, register_sample(model, sample, cfg, method=method))
 
 
 def pair_result(sample: Sample, reg: Registration) -> metrics.PairResult:

@@ -31,6 +31,7 @@ from model.inference import (
     pair_result,
     read_card,
     sample_from_arrays,
+    tensors_numpy,
     torch_inputs,
 )
 from model.stage1 import Stage1Net
@@ -46,10 +47,6 @@ class Stage2Registration:
     # ms: "stage1" (network, and matching + PnP for T0), "stage2" (network + matching; None: it did not
     # run), "pose" (final PnP)
     timings_ms: dict[str, float | None] = field(default_factory=dict)
-
-
-def _numpy(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
-    return tuple(t.detach().cpu().float().numpy() for t in tensors)
 
 
 def register_sample_stage2(
@@ -75,10 +72,8 @@ def register_sample_stage2(
         f = net.stage1.features(*inputs)
     reg1 = None
     if initial_pose is None:
-        reg1 = match_and_solve(
-            _numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f), sample, cfg, method=method,
-            use_depth_mask=use_depth_mask,
-        )  # fmt: skip
+        feats1 = tensors_numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f)
+        reg1 = match_and_solve(feats1, sample, cfg, method=method, use_depth_mask=use_depth_mask)
         if reg1.T_camera_from_cloud is None:  # stage 1's PnP was the last one
             stage1_ms = 1000.0 * (time.perf_counter() - t_start) - reg1.pose_ms
             timings = {"stage1": stage1_ms, "stage2": None, "pose": reg1.pose_ms}
@@ -91,7 +86,7 @@ def register_sample_stage2(
     T0 = torch.as_tensor(T_init, dtype=torch.float32, device=device)
     with torch.no_grad():
         out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
-    feats = _numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
+    feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
     reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)
     stage2_ms = 1000.0 * (time.perf_counter() - t_stage2) - reg2.pose_ms
     timings = {"stage1": 1000.0 * (t_stage2 - t_start), "stage2": stage2_ms, "pose": reg2.pose_ms}
@@ -179,3 +174,15 @@ def perturbed_pose(
     c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
     delta = geometry.make_pose(R, c - R @ c + direction * norm)
     return delta @ T
+
+
+def perturbed_sample_pose(
+    sample: Sample, rng: np.random.Generator, max_rotation_deg: float, max_translation: float, *,
+    exact: bool = False,
+) -> np.ndarray:  # fmt: skip
+    """:func:`perturbed_pose` of a sample's ground truth about the centre of its fragment points."""
+    pts = sample.eval_points
+    centre = pts.mean(axis=0) if len(pts) else np.zeros(3)
+    return perturbed_pose(
+        sample.T_camera_from_cloud, centre, rng, max_rotation_deg, max_translation, exact=exact
+    )

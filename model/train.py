@@ -33,7 +33,7 @@ from grip.errors import GripInputError
 from grip.pyramid import calibrate_neighbor_limits
 from model import losses
 from model.config import ModelConfig, config_from_dict, config_to_dict
-from model.data import PairDataset, Sample, compute_targets, load_pair_arrays, subset
+from model.data import PairDataset, Sample, coarse_overlaps_of, load_pair_arrays, subset
 from model.inference import Registration, pair_result, register_sample, torch_inputs
 from model.stage1 import Stage1Net, count_parameters
 
@@ -155,13 +155,18 @@ def _log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
+def spread_indices(total: int, limit: int | None) -> np.ndarray:
+    """<= ``limit`` (all when None) indices evenly spread over range(total): pairs over all the scenes."""
+    n = total if limit is None else min(limit, total)
+    return np.unique(np.linspace(0, total - 1, n).round().astype(int))
+
+
 def validate(
     net: Stage1Net, cfg: ModelConfig, dataset: PairDataset, limit: int | None, method: str | None = None
 ) -> dict[str, Any]:
     """IR / FMR / RR ... of ``limit`` pairs evenly spread over ``dataset`` (grip.metrics.aggregate)."""
     net.eval()
-    n = len(dataset) if limit is None else min(limit, len(dataset))
-    indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))  # spread over the scenes
+    indices = spread_indices(len(dataset), limit)
     results, pir, hub = [], [], []
     with torch.no_grad():
         for i in indices:
@@ -182,7 +187,7 @@ def patch_inlier_ratio(sample: Sample, cfg: ModelConfig, reg: Registration) -> f
     m = reg.matches
     if len(m.coarse_img) == 0:
         return 0.0
-    overlaps = compute_targets(sample, cfg, np.random.default_rng(0))["overlaps"]
+    overlaps = coarse_overlaps_of(sample, cfg)
     return float((overlaps[m.coarse_img, m.coarse_pcd] > 0).mean())
 
 

@@ -39,7 +39,7 @@ from model import losses
 from model.config import ModelConfig, Stage2Config, config_from_dict, load_config
 from model.data import PairDataset, Sample
 from model.inference import load_checkpoint, register_sample, torch_inputs
-from model.inference_stage2 import evaluate_sample_stage2, perturbed_pose
+from model.inference_stage2 import evaluate_sample_stage2, perturbed_sample_pose
 from model.stage1 import Stage1Net, count_parameters
 from model.stage2 import GripNet, coarse_intrinsics
 from model.train import (
@@ -51,6 +51,7 @@ from model.train import (
     restore_state,
     resume_config,
     run_training,
+    spread_indices,
     target_tensors,
     write_run_config,
 )
@@ -143,8 +144,7 @@ def training_initial_pose(
         if T_cached is not None:
             # same error in the camera frame: T0' T'^-1 = T0 T^-1 with T' the augmented ground truth
             return T_cached @ geometry.invert_pose(T_pair) @ sample.T_camera_from_cloud, "cached"
-    centre = sample.eval_points.mean(axis=0) if len(sample.eval_points) else np.zeros(3)
-    T0 = perturbed_pose(sample.T_camera_from_cloud, centre, rng, sc.t0_rotation_deg, sc.t0_translation)
+    T0 = perturbed_sample_pose(sample, rng, sc.t0_rotation_deg, sc.t0_translation)
     return T0, "perturbed"
 
 
@@ -168,19 +168,15 @@ def validate_stage2(
     as in training, seeded per pair (``perturbed``; "stage1" is then None)."""
     net.eval()
     sc = cfg.stage2
-    n = len(dataset) if limit is None else min(limit, len(dataset))
-    indices = np.unique(np.linspace(0, len(dataset) - 1, n).round().astype(int))
+    indices = spread_indices(len(dataset), limit)
     res2, res1, t0_rmse = [], [], []
     with torch.no_grad():
         for i in indices:
             sample = dataset[int(i)]
             T0 = None
             if sc.t0_source == "perturbed":
-                centre = sample.eval_points.mean(axis=0)
                 rng = np.random.default_rng([cfg.train.seed, int(i)])
-                T0 = perturbed_pose(
-                    sample.T_camera_from_cloud, centre, rng, sc.t0_rotation_deg, sc.t0_translation
-                )
+                T0 = perturbed_sample_pose(sample, rng, sc.t0_rotation_deg, sc.t0_translation)
             r2, r1 = evaluate_sample_stage2(net, sample, cfg, initial_pose=T0)
             res2.append(r2)
             if T0 is not None:

@@ -16,6 +16,7 @@ from grip.errors import GripInputError  # noqa: E402
 from model.config import Stage2Config, config_from_dict, config_to_dict, load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
+from model.inference_stage2 import perturbed_pose  # noqa: E402
 from model.stage2 import (  # noqa: E402
     GripNet,
     Primitives,
@@ -30,7 +31,7 @@ from model.stage2 import (  # noqa: E402
 )
 from model.toydata import toy_pair  # noqa: E402
 from model.train import target_tensors  # noqa: E402
-from model.train_stage2 import Stage2Training, perturbed_pose, training_initial_pose  # noqa: E402
+from model.train_stage2 import Stage2Training, training_initial_pose  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"

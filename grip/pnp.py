@@ -56,7 +56,7 @@ _RANSAC_EXTRA = (
     "prescreen_keep",
 )
 _EXTRA: dict[str, tuple[str, ...]] = {
-    "score_ransac": _RANSAC_EXTRA,
+    "score_ransac": _RANSAC_EXTRA + ("initial_pose",),
     "weighted": _RANSAC_EXTRA + ("initial_pose", "lm_iterations", "relative_delta", "gate_px"),
     "opencv": ("confidence", "min_inliers"),
     "poselib": (
@@ -259,7 +259,8 @@ def solve_pnp(
 
     - score_ransac: ``confidence`` (0.99), ``min_inliers`` (6), ``prosac_growth`` (100000, PROSAC's
       T_N), ``lo_iterations`` (1), ``refine_iterations`` (10), ``prescreen_points`` (256),
-      ``prescreen_keep`` (8);
+      ``prescreen_keep`` (8), ``initial_pose`` (4x4 prior pose, scored as the first hypothesis: kept
+      unless a sampled pose explains the correspondences better);
     - weighted: the score_ransac options (for its start) plus ``initial_pose`` (4x4; skips RANSAC),
       ``lm_iterations`` (3), ``relative_delta`` (0.1), ``gate_px`` (only correspondences within it of the
       start pose count; default reprojection_error from a RANSAC start, None = all points from
@@ -330,9 +331,9 @@ def solve_pnp(
     timings: dict[str, float] = {}
     iterations = 0
     e2 = None
+    if initial_pose is not None and not np.all(np.isfinite(initial_pose)):
+        return _failed(method, len(X), "non-finite values (NaN or inf) in initial_pose", t0)
     if method == "weighted" and initial_pose is not None:
-        if not np.all(np.isfinite(initial_pose)):
-            return _failed(method, len(X), "non-finite values (NaN or inf) in initial_pose", t0)
         if not np.any(X @ initial_pose[2, :3] + initial_pose[2, 3] > 0):
             return _failed(method, len(X), "all points are behind the camera under initial_pose", t0)
         T = initial_pose
@@ -348,6 +349,7 @@ def solve_pnp(
             seed=int(seed),
             confidence=confidence,
             min_inliers=min_inliers,
+            prior=initial_pose if method == "score_ransac" else None,
             **opts,
         )
         T, ok, iterations, e2 = out.T, out.found, out.iterations, out.errors_sq

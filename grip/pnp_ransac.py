@@ -185,8 +185,13 @@ def score_ransac(
     refine_iterations: int = 10,
     prescreen_points: int = 256,
     prescreen_keep: int = 8,
+    prior: np.ndarray | None = None,
 ) -> RansacOutput:
     """Score-guided RANSAC on validated inputs: points (N,3), pixels (N,2) float64, K (3,3), scores (N,).
+
+    ``prior`` (4, 4) ``T_camera_from_cloud``, finite, is scored (and locally optimised) as the first
+    hypothesis: a sampled pose replaces it only when it explains the correspondences better (MSAC), so a
+    good prior survives an inlier ratio too low for sampling to ever draw three inliers.
 
     Returns the best pose after local optimisation and a final LM refinement on its inliers, the
     inliers (reprojection error < ``reprojection_error`` px and in front of the camera), the number
@@ -225,6 +230,11 @@ def score_ransac(
     t = 0
     n_batch = 0
     t_solve = t_score = t_lo = 0.0
+    if prior is not None:
+        T_p, e2_p = refine_on_inliers(np.asarray(prior, np.float64), Xs, uvs, K, thr, rounds=1,
+                                      iterations=lo_iterations)  # fmt: skip
+        best_T, best_cost, best_e2 = T_p, float(np.minimum(e2_p, thr_sq).sum()), e2_p
+        credit = _pool_inlier_credit(e2_p < thr_sq, pools, min_inl)
     while t < max_iterations:
         B = min(_BATCHES[min(n_batch, len(_BATCHES) - 1)], max_iterations - t)
         n_batch += 1

@@ -15,6 +15,7 @@ and the cloud centre moves by CM in the camera frame).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import sys
@@ -50,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-depth-mask", action="store_true",
                         help="do not mask image patches without sensor depth at matching (default: masked, "
                              "as the peers evaluate)")  # fmt: skip
+    parser.add_argument("--no-t0-hypothesis", action="store_true",
+                        help="stage 2: do not score T0 as a RANSAC hypothesis (the paper's PnP)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None)
 
 
@@ -98,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     noise = parse_noise(args.initial_pose_noise)
     net, cfg, card = load_any_checkpoint(args.checkpoint)
+    if args.no_t0_hypothesis:
+        cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -145,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     summary = metrics.aggregate(results, config={
         "checkpoint": str(args.checkpoint), "model": cfg.name, "stage": stage, "checkpoint_stage": ckpt_stage,
         "initial_pose": initial_pose, "split": args.split, "bench": str(args.bench), "solver": args.solver,
-        "depth_mask": depth_mask, "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
+        "depth_mask": depth_mask, "t0_hypothesis": stage == 2 and cfg.pnp.t0_hypothesis,
+        "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "step": card.get("step"), "shard": args.shard,
     })  # fmt: skip
     print(metrics.format_table(summary))

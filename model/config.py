@@ -127,6 +127,9 @@ class PnPConfig:
     method: str = "score_ransac"
     max_iterations: int = 500
     reprojection_error: float = 8.0  # in original-image pixels
+    # stage 2 with score_ransac: T0 is scored as the first RANSAC hypothesis and kept unless a sampled pose
+    # explains the refined correspondences better (ours, not the paper's; grip eval --no-t0-hypothesis)
+    t0_hypothesis: bool = True
 
 
 @dataclass(frozen=True)
@@ -234,17 +237,39 @@ def config_from_dict(data: dict[str, Any], source: str = "config") -> ModelConfi
     return ModelConfig(**kwargs)
 
 
-def load_config(path: str | Path) -> ModelConfig:
-    """Read a YAML config file."""
-    path = Path(path)
+def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The mapping of a YAML config with its ``base:`` (a path relative to the file) merged underneath:
+    sections of the file replace the base's keys one by one; ``name`` is never inherited."""
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError as exc:
         raise GripInputError(str(path), "config file not found", field="path") from exc
     except yaml.YAMLError as exc:
         raise GripInputError(str(path), f"invalid YAML: {exc}", field="yaml") from exc
-    cfg = config_from_dict(data or {}, str(path))
-    if "name" not in (data or {}):
+    data = data or {}
+    if not isinstance(data, dict):
+        raise GripInputError(str(path), "config must be a mapping", field="root")
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    base_path = (path.parent / str(base)).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise GripInputError(str(path), f"base {base!r} includes itself", field="base")
+    merged = {k: v for k, v in _read_yaml(base_path, (*chain, path.resolve())).items() if k != "name"}
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return merged
+
+
+def load_config(path: str | Path) -> ModelConfig:
+    """Read a YAML config file (``base: other.yaml`` inherits another one, see :func:`_read_yaml`)."""
+    path = Path(path)
+    data = _read_yaml(path)
+    cfg = config_from_dict(data, str(path))
+    if "name" not in data:
         cfg = cfg.replace(name=path.stem)
     return cfg
 

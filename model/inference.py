@@ -63,18 +63,21 @@ def solve_pose(
     scores: np.ndarray,
     cfg: ModelConfig,
     method: str | None,
+    prior: np.ndarray | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray, str | None]:
-    """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed)."""
+    """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed).
+    ``prior`` (4, 4): a pose score_ransac scores as its first hypothesis (ignored by the other methods)."""
     none = np.zeros(len(points), bool)
     if len(points) < metrics.MIN_CORRESPONDENCES:
         return None, none, f"too few correspondences ({len(points)} < {metrics.MIN_CORRESPONDENCES})"
     from grip.pnp import solve_pnp
 
     method = method or cfg.pnp.method
+    extra = {"initial_pose": prior} if prior is not None and method in ("score_ransac", "ransac") else {}
     res = solve_pnp(
         points.astype(np.float64), pixels.astype(np.float64), K, scores.astype(np.float64), method=method,
         max_iterations=None if method == "opencv" else cfg.pnp.max_iterations,  # opencv: the peers' 50,000
-        reprojection_error=cfg.pnp.reprojection_error, seed=0,
+        reprojection_error=cfg.pnp.reprojection_error, seed=0, **extra,
     )  # fmt: skip
     if not res.success:
         return None, none, res.reason or "PnP found no pose"
@@ -99,11 +102,12 @@ def match_and_solve(
     *,
     method: str | None = None,
     use_depth_mask: bool = True,
+    prior: np.ndarray | None = None,
 ) -> Registration:
     """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features (stage 1's
-    or stage 2's refined ones) -> grip.matching.match -> :func:`solve_pose`. ``use_depth_mask`` masks image
-    patches / pixels without valid sensor depth (the peers' evaluation protocol; the engine has no depth and
-    does not)."""
+    or stage 2's refined ones) -> grip.matching.match -> :func:`solve_pose` (``prior``: its prior pose).
+    ``use_depth_mask`` masks image patches / pixels without valid sensor depth (the peers' evaluation
+    protocol; the engine has no depth and does not)."""
     img_c, pcd_c, img_f, pcd_f = feats
     pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
     m = match(
@@ -114,7 +118,7 @@ def match_and_solve(
     pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
     points = sample.pyramid.points[0][m.point_index].astype(np.float64)
     t = time.perf_counter()
-    T, inliers, reason = solve_pose(points, pixels, sample.K, m.scores, cfg, method)
+    T, inliers, reason = solve_pose(points, pixels, sample.K, m.scores, cfg, method, prior)
     pose_ms = 1000.0 * (time.perf_counter() - t)
     return Registration(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason, pose_ms)
 

@@ -87,7 +87,8 @@ def register_sample_stage2(
     with torch.no_grad():
         out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
     feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
-    reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask)
+    prior = T_init if cfg.pnp.t0_hypothesis else None
+    reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
     stage2_ms = 1000.0 * (time.perf_counter() - t_stage2) - reg2.pose_ms
     timings = {"stage1": 1000.0 * (t_stage2 - t_start), "stage2": stage2_ms, "pose": reg2.pose_ms}
     return Stage2Registration(reg2, reg1, T_init, True, timings)

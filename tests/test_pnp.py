@@ -147,6 +147,31 @@ def test_score_ransac_uniform_sampling_without_scores():
     assert r < 0.3 and t < 0.02
 
 
+def test_score_ransac_prior_survives_where_sampling_cannot():
+    # 2 % inliers, scores carrying no information: 500 samples almost never draw three inliers
+    p = problem(11, n=2048, outliers=0.98, noise=(1.0, 1.0), auc=0.5)
+    T_gt = p["T_camera_from_cloud"]
+    T0 = se3_exp(np.array([0.004, -0.003, 0.002, 0.005, -0.004, 0.006])) @ T_gt  # ~0.3 deg, 1 cm off
+    r0, t0 = pose_errors(T_gt, T0)
+    plain = solve(p, "score_ransac")
+    r_plain, _ = pose_errors(T_gt, plain.T_camera_from_cloud)
+    assert r_plain > 5.0  # sampling alone lands elsewhere
+    res = solve(p, "score_ransac", initial_pose=T0)
+    r1, t1 = pose_errors(T_gt, res.T_camera_from_cloud)
+    assert res.success and r1 < r0 and t1 < t0  # the prior was kept and refined on its inliers
+
+
+def test_score_ransac_wrong_prior_is_replaced():
+    p = problem(12, n=1000, outliers=0.5, noise=(1.0, 1.0))
+    T_gt = p["T_camera_from_cloud"]
+    T_wrong = se3_exp(np.array([0.3, -0.2, 0.25, 0.5, -0.4, 0.3])) @ T_gt  # ~25 deg off
+    res = solve(p, "score_ransac", initial_pose=T_wrong)
+    r, t = pose_errors(T_gt, res.T_camera_from_cloud)
+    assert res.success and r < 0.3 and t < 0.02
+    bad = solve(p, "score_ransac", initial_pose=np.full((4, 4), np.nan))
+    assert not bad.success and "initial_pose" in bad.reason
+
+
 def test_weighted_from_initial_pose_converges():
     p = problem(5, n=500, noise=(1.0, 1.0))
     T_gt = p["T_camera_from_cloud"]

@@ -2,6 +2,7 @@
 loop, gradient flow, a tiny-config run whose loss falls, the ablation switches, the initial-pose path, the
 trainer, and the ONNX export run through grip.onnx_split.SplitSession."""
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -69,6 +70,26 @@ def test_stage2_config_sections():
     for bad in ({"renderer": "nerf"}, {"t0_source": "gt"}, {"d_model": 30, "num_heads": 4}):
         with pytest.raises(GripInputError):
             Stage2Config(**bad)
+
+
+def test_ablation_configs_inherit_cpu_small(tmp_path):
+    small = load_config(ROOT / "configs" / "cpu-small.yaml")
+    switches = {
+        "hard": {"renderer": "hard"},
+        "no-pait": {"use_pait": False},
+        "no-hier": {"hierarchical_decoder": False},
+    }
+    for name, change in switches.items():
+        c = load_config(ROOT / "configs" / f"cpu-small-{name}.yaml")
+        assert c.name == f"cpu-small-{name}"  # the name is the file's, never the base's
+        assert c == small.replace(name=c.name, stage2=dataclasses.replace(small.stage2, **change))
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\n")
+    with pytest.raises(GripInputError, match="includes itself"):
+        load_config(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("base: missing.yaml\n")
+    with pytest.raises(GripInputError, match="not found"):
+        load_config(tmp_path / "c.yaml")
 
 
 # ----------------------------------------------------------------------------- windows
@@ -290,6 +311,21 @@ def test_initial_pose_path_skips_stage1(cfg, sample, monkeypatch):
     np.testing.assert_array_equal(weighted.final.scores, m.scores)  # same matches, another solver
     reg_t0 = inf2.register_sample_stage2(net, sample, cfg)  # T0 from stage 1 (random weights: any outcome)
     assert reg_t0.stage1 is not None and (reg_t0.refined == (reg_t0.stage1.T_camera_from_cloud is not None))
+
+
+def test_stage2_scores_t0_as_a_ransac_hypothesis(cfg, sample, monkeypatch):
+    from model import inference
+    from model import inference_stage2 as inf2
+
+    net = _net(cfg).eval()
+    T_prior = _perturbed_T0(sample, cfg).double().numpy()
+    priors = []
+    real = inference.solve_pose
+    monkeypatch.setattr(inference, "solve_pose", lambda *a: priors.append(a[6]) or real(*a))
+    inf2.register_sample_stage2(net, sample, cfg, initial_pose=T_prior)
+    plain = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
+    inf2.register_sample_stage2(net, sample, plain, initial_pose=T_prior)
+    assert np.array_equal(priors[0], T_prior) and priors[1] is None
 
 
 def test_initial_poses_for_training(cfg, sample):

@@ -192,8 +192,35 @@ def test_output_features_ignore_a_shared_component(cfg):
     torch.testing.assert_close(net.unit(y), net.unit(scaled), atol=1e-5, rtol=1e-5)
 
 
+def test_fine_stats_separates_oracle_features_from_chance(cfg, sample):
+    """Features that are random Fourier features of each pixel's / point's camera-frame position (cosine ~
+    a 2 cm Gaussian kernel of the 3D distance) must match far above chance; their negation far below."""
+    from grip import geometry
+    from model.data import coarse_overlaps_of
+    from model.match_check import fine_stats
+
+    K_f = geometry.scale_intrinsics(sample.K_input, cfg.image.fine_stride)
+    h_f, w_f = sample.depth_f.shape
+    v, u = np.divmod(np.arange(h_f * w_f), w_f)
+    pix_cam = geometry.backproject_pixels(np.stack([u, v], 1), sample.depth_f.reshape(-1), K_f)
+    pts_cam = geometry.transform_points(sample.T_camera_from_cloud, sample.pyramid.points[0])
+    rng = np.random.default_rng(0)
+    W, b = rng.normal(scale=1 / 0.02, size=(3, 512)), rng.uniform(0, 2 * np.pi, 512)
+
+    def rff(x):
+        f = np.cos(x @ W + b)
+        return (f / np.linalg.norm(f, axis=1, keepdims=True)).astype(np.float32)
+
+    ov = coarse_overlaps_of(sample, cfg)
+    oracle = fine_stats(rff(pix_cam), rff(pts_cam), sample, cfg, ov)
+    anti = fine_stats(rff(pix_cam), -rff(pts_cam), sample, cfg, ov)
+    # (the tiny config's 15 cm points leave many pixels without a point within the 5 cm IR radius)
+    assert oracle["fine_ir"] > 0.5 and oracle["fine_ir"] > 10 * oracle["chance"]
+    assert anti["fine_ir"] < oracle["chance"] and anti["chance"] == oracle["chance"]
+
+
 def test_coarse_stats_hub_and_rank_on_hand_made_features():
-    from model.coarse_check import coarse_stats
+    from model.match_check import coarse_stats
 
     eye = np.eye(4, dtype=np.float32)
     overlaps = np.eye(4, dtype=np.float32)  # patch i overlaps node i

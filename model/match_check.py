@@ -1,0 +1,122 @@
+"""Where does a stage-1 checkpoint lose its inliers? On pairs spread over a split, print
+
+- coarse: the share of image patches whose nearest node (cosine) is the single most common one (hubness:
+  near 100 % when the features collapsed onto one node), the median normalised rank of each patch's best
+  positive node (0 = always first, 0.5 = chance), the spread (mean per-channel std) of the coarse features,
+  and the PIR of the coarse matches the pipeline keeps;
+- fine: the IR of the fine matching run on the ground-truth patch pairs (overlap > 0.3) instead of the
+  predicted ones, beside the chance IR of those pairs (any pixel with depth x any point of the node), so the
+  coarse and the fine level can be judged apart.
+
+    python -m model.match_check CKPT --bench BENCH [--split val] [--pairs 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from model.config import ModelConfig
+    from model.data import Sample
+
+
+def coarse_stats(
+    img_c: np.ndarray, pcd_c: np.ndarray, overlaps: np.ndarray, img_mask: np.ndarray, node_mask: np.ndarray,
+    pos_overlap: float = 0.3,
+) -> dict[str, float]:  # fmt: skip
+    """img_c (M, C), pcd_c (N, C) unit rows, overlaps (M, N), masks (M,), (N,) ->
+    {"hub": share of valid patches whose top-1 valid node is the most common one,
+     "rank": median over patches with a positive of (best positive's rank / valid nodes),
+     "spread": mean per-channel std of the valid image and node features}."""
+    nodes = np.nonzero(node_mask)[0]
+    patches = np.nonzero(img_mask)[0]
+    if len(nodes) == 0 or len(patches) == 0:
+        return {"hub": float("nan"), "rank": float("nan"), "spread": float("nan")}
+    sim = img_c[patches] @ pcd_c[nodes].T  # (P, V)
+    top = sim.argmax(axis=1)
+    hub = np.bincount(top).max() / len(top)
+    order = np.argsort(-sim, axis=1)
+    rank_of = np.empty_like(order)
+    rank_of[np.arange(len(patches))[:, None], order] = np.arange(len(nodes))[None, :]
+    pos = overlaps[patches][:, nodes] > pos_overlap
+    has = pos.any(axis=1)
+    best = np.where(pos, rank_of, len(nodes)).min(axis=1)[has] / len(nodes)
+    spread = 0.5 * (img_c[patches].std(axis=0).mean() + pcd_c[nodes].std(axis=0).mean())
+    return {"hub": float(hub), "rank": float(np.median(best)) if has.any() else float("nan"),
+            "spread": float(spread)}  # fmt: skip
+
+
+def fine_stats(
+    img_f: np.ndarray, pcd_f: np.ndarray, sample: Sample, cfg: ModelConfig, overlaps: np.ndarray,
+    pos_overlap: float = 0.3, chance_samples: int = 20000,
+) -> dict[str, float]:  # fmt: skip
+    """img_f (H_f*W_f, C), pcd_f (N_0, C) unit rows, overlaps (M, N_c) ->
+    {"fine_ir": IR (PROTOCOL §3) of fine mutual top-k (no similarity floor) inside the valid (patch, node)
+    pairs with overlap > ``pos_overlap``; "chance": the IR of all (pixel with depth, point) candidates of
+    those pairs (at most ``chance_samples``, seeded)}; NaN where there is no such pair."""
+    from grip import metrics
+    from grip.matching import fine_matching
+    from model.inference import fine_pixels_original
+
+    valid = overlaps * sample.img_patch_mask[:, None] * sample.pcd_node_mask[None, :]
+    gi, gp = np.nonzero(valid > pos_overlap)
+    pixels, points = fine_pixels_original(sample, cfg), sample.pyramid.points[0]
+    has_depth = sample.depth_f.reshape(-1) > 0
+
+    def ir(pix: np.ndarray, pts: np.ndarray) -> float:
+        if len(pix) == 0:
+            return float("nan")
+        return metrics.inlier_ratio(
+            pixels[pix], points[pts], sample.depth, sample.K, sample.T_camera_from_cloud
+        )
+
+    pi, qi, _ = fine_matching(
+        img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask, gi, gp,
+        img_pixel_mask=has_depth, k=cfg.matching.fine_k, min_similarity=-2.0,
+    )  # fmt: skip
+    pix = np.repeat(sample.img_patch_index[gi][:, :, None], sample.pcd_patch_index.shape[1], axis=2)
+    pts = np.repeat(sample.pcd_patch_index[gp][:, None, :], pix.shape[1], axis=1)
+    ok = np.repeat(sample.pcd_patch_mask[gp][:, None, :], pix.shape[1], axis=1) & has_depth[pix]
+    pick = np.random.default_rng(0).permutation(int(ok.sum()))[:chance_samples]
+    return {"fine_ir": ir(pi, qi), "chance": ir(pix[ok][pick], pts[ok][pick])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m model.match_check", description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--bench", required=True)
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--pairs", type=int, default=6)
+    args = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    from model.data import PairDataset, coarse_overlaps_of
+    from model.inference import features_numpy, load_checkpoint, register_sample
+    from model.train import patch_inlier_ratio, spread_indices
+
+    net, cfg, card = load_checkpoint(args.checkpoint)
+    ds = PairDataset(args.bench, args.split, cfg, train=False)
+    rows = []
+    for i in spread_indices(len(ds), args.pairs):
+        s = ds[int(i)]
+        img_c, pcd_c, img_f, pcd_f = features_numpy(net, s)
+        ov = coarse_overlaps_of(s, cfg)
+        row = coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask)
+        row["pir"] = patch_inlier_ratio(s, cfg, register_sample(net, s, cfg))
+        rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
+    mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
+    print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "
+          f"hub {100 * mean['hub']:.1f} %, median rank of the best positive node {mean['rank']:.3f} "
+          f"(chance 0.5), spread {mean['spread']:.4f}, PIR {100 * mean['pir']:.1f} %; fine IR on the "
+          f"ground-truth patch pairs {100 * mean['fine_ir']:.1f} % "
+          f"(chance {100 * mean['chance']:.1f} %)")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

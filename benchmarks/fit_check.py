@@ -2,7 +2,8 @@
 can learn, separate from how fast it generalises.
 
 Stage 1: Adam on ``--pairs`` train pairs (augmented as in training), then PIR / IR on the same pairs
-without augmentation. Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth, ``--pairs`` val
+without augmentation, and the fine level alone (model.match_check.fine_stats: fine IR on the ground-truth
+patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth, ``--pairs`` val
 pairs; IR / RR of stage 2 on the same pairs.
 
     python benchmarks/fit_check.py --stage 1 --config configs/cpu-small.yaml --bench data/synth-s2 --steps 120
@@ -33,8 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(0)
 
     from model.config import load_config
-    from model.data import PairDataset, compute_targets
-    from model.inference import load_checkpoint, pair_result, register_sample, torch_inputs
+    from model.data import PairDataset, coarse_overlaps_of, compute_targets
+    from model.inference import features_numpy, load_checkpoint, pair_result, register_sample, torch_inputs
+    from model.match_check import fine_stats
     from model.train import Stage1Training, calibrate, patch_inlier_ratio, target_tensors
 
     cfg = load_config(args.config)
@@ -69,7 +71,13 @@ def main(argv: list[str] | None = None) -> int:
             regs = [register_sample(net, s, cfg) for s in evals]
             pir = np.mean([patch_inlier_ratio(s, cfg, r) for s, r in zip(evals, regs)])
             res = [pair_result(s, r) for s, r in zip(evals, regs)]
-            extra = f"PIR {100 * pir:.1f} %"
+            fine = []
+            for s in evals:
+                _, _, img_f, pcd_f = features_numpy(net, s)
+                fine.append(fine_stats(img_f, pcd_f, s, cfg, coarse_overlaps_of(s, cfg)))
+            extra = (f"PIR {100 * pir:.1f} %, fine IR on the ground-truth patch pairs "
+                     f"{100 * np.nanmean([f['fine_ir'] for f in fine]):.1f} % "
+                     f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip
         else:
             from model.inference_stage2 import evaluate_sample_stage2
 

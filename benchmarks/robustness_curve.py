@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         ax.set_ylabel("%")
         ax.set_ylim(-2, 102)
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="center right", fontsize=8)
         ax.set_title(
             f"{Path(str(args.checkpoint)).name} on {args.bench.name}/{args.split} ({rows[0]['pairs']} pairs)"
         )

@@ -6,8 +6,12 @@ import argparse
 import importlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from grip.errors import GripInputError
+
+if TYPE_CHECKING:
+    from model.config import ModelConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,8 +27,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)")
     parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
+    parser.add_argument("--epochs", type=int, default=None, help="override train.epochs (with --resume: "
+                        "extend the run)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def train_overrides(cfg: ModelConfig, args: argparse.Namespace) -> ModelConfig:
+    """cfg with ``--max-hours`` / ``--epochs`` applied to its train section (both stages)."""
+    import dataclasses
+
+    changes = {k: v for k, v in (("max_hours", args.max_hours), ("epochs", args.epochs)) if v is not None}
+    if "epochs" in changes and changes["epochs"] < 1:
+        raise GripInputError("--epochs", f"must be >= 1, got {changes['epochs']}")
+    return cfg.replace(train=dataclasses.replace(cfg.train, **changes)) if changes else cfg
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,10 +70,7 @@ def run(args: argparse.Namespace) -> int:
                 str(card), "--resume: no last checkpoint in the run folder", code="not_found"
             )
         cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
-    if args.max_hours is not None:
-        import dataclasses
-
-        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=args.max_hours))
+    cfg = train_overrides(cfg, args)
     summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
                            max_steps=args.max_steps,
                            quiet=args.quiet)  # fmt: skip

@@ -251,13 +251,15 @@ class StageLoop:
 
 
 def resume_config(cfg: ModelConfig, last: Path) -> tuple[ModelConfig, dict[str, Any]]:
-    """``--resume``: the run's own config from the card of ``last``, with ``cfg``'s train.max_hours (the
-    caller's time budget applies to the resumed run), and the card."""
+    """``--resume``: the run's own config from the card of ``last``, with ``cfg``'s train.max_hours and
+    train.epochs (the caller's time budget and length apply: ``--epochs`` extends a finished run), and the
+    card."""
     if not last.is_file():
         raise GripInputError(str(last), "--resume: no last checkpoint in the run folder", code="not_found")
     card = json.loads(last.with_suffix(".json").read_text())
     run_cfg = config_from_dict(card["config"], str(last))
-    return run_cfg.replace(train=dataclasses.replace(run_cfg.train, max_hours=cfg.train.max_hours)), card
+    train = dataclasses.replace(run_cfg.train, max_hours=cfg.train.max_hours, epochs=cfg.train.epochs)
+    return run_cfg.replace(train=train), card
 
 
 def restore_state(last: Path, net: nn.Module, optimizer: torch.optim.Optimizer) -> TrainState:

@@ -21,7 +21,6 @@ grip-checkpoint-v1 format of model.train, holding the whole :class:`model.stage2
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -282,7 +281,7 @@ def train_stage2(
 
 def run(args: argparse.Namespace) -> int:
     """``grip train --stage 2`` (model.commands_train): --config, --bench, --out, --init RUN1, --resume,
-    --max-steps, --max-hours, --threads, --quiet."""
+    --max-steps, --max-hours, --epochs, --threads, --quiet."""
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.config is not None:
@@ -296,8 +295,9 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
     else:
         raise GripInputError("--config", "a config is required (unless --resume)")
-    if args.max_hours is not None:
-        cfg = cfg.replace(train=dataclasses.replace(cfg.train, max_hours=args.max_hours))
+    from model.commands_train import train_overrides
+
+    cfg = train_overrides(cfg, args)
     summary = train_stage2(
         cfg, args.bench, args.out, stage1=args.init, resume=args.resume, max_steps=args.max_steps,
         quiet=args.quiet,

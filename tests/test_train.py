@@ -63,6 +63,12 @@ def test_train_resume_eval_commands(bench, tmp_path):
     card = json.loads((run / "last.json").read_text())
     assert card["step"] == 6 and card["epoch"] == 1 and card["epoch_step"] == 2
     assert len((run / "log.csv").read_text().splitlines()) == 7  # appended, not restarted
+    assert main([*args, "--resume"]) == 0  # to the end of the run's 2 epochs of 4 pairs
+    assert json.loads((run / "last.json").read_text())["step"] == 8
+    assert main([*args, "--resume", "--epochs", "3"]) == 0  # a finished run extended by one epoch
+    card = json.loads((run / "last.json").read_text())
+    assert (card["step"], card["config"]["train"]["epochs"]) == (12, 3)
+    assert main([*args, "--resume", "--epochs", "0"]) == 2
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
     res = json.loads(out.read_text())

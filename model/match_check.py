@@ -6,7 +6,8 @@
   and the PIR of the coarse matches the pipeline keeps;
 - fine: the IR of the fine matching run on the ground-truth patch pairs (overlap > 0.3) instead of the
   predicted ones, beside the chance IR of those pairs (any pixel with depth x any point of the node), so the
-  coarse and the fine level can be judged apart.
+  coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
+  above the true partner of a ground-truth pixel (0 = separated, 50 % = no information).
 
     python -m model.match_check CKPT --bench BENCH [--split val] [--pairs 6]
 """
@@ -84,6 +85,20 @@ def fine_stats(
     return {"fine_ir": ir(pi, qi), "chance": ir(pix[ok][pick], pts[ok][pick])}
 
 
+def fine_negatives_above(img_f: np.ndarray, pcd_f: np.ndarray, targets: dict[str, np.ndarray]) -> float:
+    """Mean over the sampled ground-truth pixel anchors (model.targets.FineCandidates in ``targets``) of the
+    share of their fine-loss negatives whose similarity beats the true partner's: 0 = every negative below
+    the partner, 0.5 = features that carry no information, 1 = inverted."""
+    pad = np.concatenate([pcd_f, np.zeros((1, pcd_f.shape[1]), pcd_f.dtype)])
+    sim = np.einsum("sc,sac->sa", img_f[targets["pixel"]], pad[targets["pix_cand"]])  # column 0 = partner
+    neg = targets["pix_neg"]
+    keep = neg.any(axis=1)
+    if not keep.any():
+        return float("nan")
+    above = ((sim > sim[:, :1]) & neg).sum(axis=1) / np.maximum(neg.sum(axis=1), 1)
+    return float(above[keep].mean())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.match_check", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
@@ -95,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from model.data import PairDataset, coarse_overlaps_of
+    from model.data import PairDataset, coarse_overlaps_of, compute_targets
     from model.inference import features_numpy, load_checkpoint, register_sample
     from model.train import patch_inlier_ratio, spread_indices
 
@@ -108,13 +123,17 @@ def main(argv: list[str] | None = None) -> int:
         ov = coarse_overlaps_of(s, cfg)
         row = coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask)
         row["pir"] = patch_inlier_ratio(s, cfg, register_sample(net, s, cfg))
+        row["neg_above"] = fine_negatives_above(
+            img_f, pcd_f, compute_targets(s, cfg, np.random.default_rng(0))
+        )
         rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
     print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "
           f"hub {100 * mean['hub']:.1f} %, median rank of the best positive node {mean['rank']:.3f} "
           f"(chance 0.5), spread {mean['spread']:.4f}, PIR {100 * mean['pir']:.1f} %; fine IR on the "
           f"ground-truth patch pairs {100 * mean['fine_ir']:.1f} % "
-          f"(chance {100 * mean['chance']:.1f} %)")  # fmt: skip
+          f"(chance {100 * mean['chance']:.1f} %); fine-loss negatives above the true partner "
+          f"{100 * mean['neg_above']:.1f} % (chance 50 %)")  # fmt: skip
     return 0
 
 

@@ -219,6 +219,18 @@ def test_fine_stats_separates_oracle_features_from_chance(cfg, sample):
     assert anti["fine_ir"] < oracle["chance"] and anti["chance"] == oracle["chance"]
 
 
+def test_fine_negatives_above_on_hand_made_features():
+    from model.match_check import fine_negatives_above
+
+    img = np.eye(3, dtype=np.float32)[:1]  # one pixel anchor
+    pts = np.array([[1, 0, 0], [0.6, 0.8, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    t = {"pixel": np.array([0]), "pix_cand": np.array([[0, 1, 2, 3, 4]]),  # 4 = padding
+         "pix_neg": np.array([[False, True, True, True, False]])}  # fmt: skip
+    assert fine_negatives_above(img, pts, t) == 0.0  # the partner (point 0) beats every negative
+    t["pix_cand"] = np.array([[2, 1, 0, 3, 4]])  # partner = point 2 (cosine 0): points 1 and 0 are above it
+    assert abs(fine_negatives_above(img, pts, t) - 2 / 3) < 1e-6
+
+
 def test_coarse_stats_hub_and_rank_on_hand_made_features():
     from model.match_check import coarse_stats
 

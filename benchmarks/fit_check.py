@@ -3,8 +3,8 @@ can learn, separate from how fast it generalises.
 
 Stage 1: Adam on ``--pairs`` train pairs (augmented as in training), then PIR / IR on the same pairs
 without augmentation, and the fine level alone (model.match_check.fine_stats: fine IR on the ground-truth
-patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth, ``--pairs`` val
-pairs; IR / RR of stage 2 on the same pairs.
+patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth,
+``--pairs`` val pairs; IR / RR of stage 2 on the same pairs.
 
     python benchmarks/fit_check.py --stage 1 --config configs/cpu-small.yaml --bench data/synth-s2 --steps 120
     python benchmarks/fit_check.py --stage 2 --config configs/cpu-small.yaml --bench data/synth-s2 \

@@ -338,15 +338,16 @@ def test_bad_options_raise_value_error():
     with pytest.raises(ValueError, match="unknown method"):
         solve_pnp(X, uv, K, s, method="nope")
     with pytest.raises(ValueError, match="unknown option"):
-        solve_pnp(X, uv, K, s, method="score_ransac", initial_pose=np.eye(4))
+        solve_pnp(X, uv, K, s, method="opencv", initial_pose=np.eye(4))
     with pytest.raises(ValueError, match="max_iterations"):
         solve_pnp(X, uv, K, s, max_iterations=0)
     with pytest.raises(ValueError, match="reprojection_error"):
         solve_pnp(X, uv, K, s, reprojection_error=-1.0)
     with pytest.raises(ValueError, match="confidence"):
         solve_pnp(X, uv, K, s, confidence=1.0)
-    with pytest.raises(ValueError, match="initial_pose"):
-        solve_pnp(X, uv, K, s, method="weighted", initial_pose=np.eye(3))
+    for method in ("weighted", "score_ransac"):
+        with pytest.raises(ValueError, match="initial_pose"):
+            solve_pnp(X, uv, K, s, method=method, initial_pose=np.eye(3))
 
 
 def test_ransac_alias_and_default_iterations():

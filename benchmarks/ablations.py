@@ -29,7 +29,7 @@ def _fmt(x: float | None, digits: int = 1) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
-def _jobs(variants: dict[str, str], bench: Path, shard: str | None) -> list[tuple[str, str, list[str]]]:
+def _jobs(variants: dict[str, str], shard: str | None) -> list[tuple[str, str, list[str]]]:
     """(key, checkpoint, flags) of every evaluation one benchmark needs."""
     sh = ["--shard", shard] if shard else []
     first = next(iter(variants.values()))
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         bench, _, shard = spec.partition(":")
         bench_path = Path(bench)
         folder = args.out / bench_path.name
-        jobs = _jobs(variants, bench_path, shard or None)
+        jobs = _jobs(variants, shard or None)
         with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             futures = [pool.submit(grip_eval, ckpt, bench_path, args.split, folder / f"{key}.json", *flags,
                                    force=args.force) for key, ckpt, flags in jobs]  # fmt: skip

@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(0)
 
     from model.config import load_config
-    from model.data import PairDataset, coarse_overlaps_of, compute_targets
-    from model.inference import features_numpy, load_checkpoint, pair_result, register_sample, torch_inputs
+    from model.data import PairDataset, compute_targets
+    from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result, torch_inputs
     from model.match_check import fine_stats
     from model.train import Stage1Training, calibrate, patch_inlier_ratio, target_tensors
 
@@ -68,13 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     def report(step: int) -> None:
         net.eval()
         if args.stage == 1:
-            regs = [register_sample(net, s, cfg) for s in evals]
-            pir = np.mean([patch_inlier_ratio(s, cfg, r) for s, r in zip(evals, regs)])
-            res = [pair_result(s, r) for s, r in zip(evals, regs)]
-            fine = []
+            pir, res, fine = [], [], []
             for s in evals:
-                _, _, img_f, pcd_f = features_numpy(net, s)
-                fine.append(fine_stats(img_f, pcd_f, s, cfg, coarse_overlaps_of(s, cfg)))
+                feats = features_numpy(net, s)
+                reg, ov = match_and_solve(feats, s, cfg), s.targets["overlaps"]
+                pir.append(patch_inlier_ratio(s, cfg, reg, ov))
+                res.append(pair_result(s, reg))
+                fine.append(fine_stats(feats[2], feats[3], s, cfg, ov))
+            pir = np.mean(pir)
             extra = (f"PIR {100 * pir:.1f} %, fine IR on the ground-truth patch pairs "
                      f"{100 * np.nanmean([f['fine_ir'] for f in fine]):.1f} % "
                      f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip

@@ -349,7 +349,7 @@ def solve_pnp(
             seed=int(seed),
             confidence=confidence,
             min_inliers=min_inliers,
-            prior=initial_pose if method == "score_ransac" else None,
+            prior=initial_pose,  # weighted + initial_pose never gets here
             **opts,
         )
         T, ok, iterations, e2 = out.T, out.found, out.iterations, out.errors_sq

@@ -252,10 +252,11 @@ def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     base = data.pop("base", None)
     if base is None:
         return data
+    seen = (*chain, path.resolve())
     base_path = (path.parent / str(base)).resolve()
-    if base_path in chain or base_path == path.resolve():
+    if base_path in seen:
         raise GripInputError(str(path), f"base {base!r} includes itself", field="base")
-    merged = {k: v for k, v in _read_yaml(base_path, (*chain, path.resolve())).items() if k != "name"}
+    merged = {k: v for k, v in _read_yaml(base_path, seen).items() if k != "name"}
     for key, value in data.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
             merged[key] = {**merged[key], **value}

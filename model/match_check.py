@@ -110,8 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from model.data import PairDataset, coarse_overlaps_of, compute_targets
-    from model.inference import features_numpy, load_checkpoint, register_sample
+    from model.data import PairDataset, compute_targets
+    from model.inference import features_numpy, load_checkpoint, match_and_solve
     from model.train import patch_inlier_ratio, spread_indices
 
     net, cfg, card = load_checkpoint(args.checkpoint)
@@ -119,13 +119,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for i in spread_indices(len(ds), args.pairs):
         s = ds[int(i)]
-        img_c, pcd_c, img_f, pcd_f = features_numpy(net, s)
-        ov = coarse_overlaps_of(s, cfg)
+        feats = features_numpy(net, s)
+        img_c, pcd_c, img_f, pcd_f = feats
+        targets = compute_targets(s, cfg, np.random.default_rng(0))
+        ov = targets["overlaps"]
         row = coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask)
-        row["pir"] = patch_inlier_ratio(s, cfg, register_sample(net, s, cfg))
-        row["neg_above"] = fine_negatives_above(
-            img_f, pcd_f, compute_targets(s, cfg, np.random.default_rng(0))
-        )
+        row["pir"] = patch_inlier_ratio(s, cfg, match_and_solve(feats, s, cfg), ov)
+        row["neg_above"] = fine_negatives_above(img_f, pcd_f, targets)
         rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
     print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "

@@ -35,7 +35,7 @@ def publish(
     path = out.with_suffix(".safetensors")
     save_file(tensors, str(path))
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    keys = ("stage", "step", "epoch", "metrics", "best", "config", "format", "stage1", "stage1_checkpoint")
+    keys = ("stage", "step", "epoch", "metrics", "best", "config", "format", "stage1")
     keep = {k: card[k] for k in keys if k in card}
     keep.update(dtype="float16" if half else "float32", sha256=digest, source=str(src))
     for key, value in (("note", note), ("data", data), ("command", command)):

@@ -182,12 +182,16 @@ def validate(
     return out
 
 
-def patch_inlier_ratio(sample: Sample, cfg: ModelConfig, reg: Registration) -> float:
-    """Fraction of the coarse (patch, node) matches with ground-truth overlap > 0 (the peers' PIR)."""
+def patch_inlier_ratio(
+    sample: Sample, cfg: ModelConfig, reg: Registration, overlaps: np.ndarray | None = None
+) -> float:
+    """Fraction of the coarse (patch, node) matches with ground-truth overlap > 0 (the peers' PIR);
+    ``overlaps`` (M, N_c): the sample's, computed when not given."""
     m = reg.matches
     if len(m.coarse_img) == 0:
         return 0.0
-    overlaps = coarse_overlaps_of(sample, cfg)
+    if overlaps is None:
+        overlaps = coarse_overlaps_of(sample, cfg)
     return float((overlaps[m.coarse_img, m.coarse_pcd] > 0).mean())
 
 

@@ -35,6 +35,7 @@ from torch import Tensor, nn
 from grip import geometry, metrics
 from grip.errors import GripInputError
 from model import losses
+from model.commands_train import train_overrides
 from model.config import ModelConfig, Stage2Config, config_from_dict, load_config
 from model.data import PairDataset, Sample
 from model.inference import load_checkpoint, register_sample, torch_inputs
@@ -295,8 +296,6 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
     else:
         raise GripInputError("--config", "a config is required (unless --resume)")
-    from model.commands_train import train_overrides
-
     cfg = train_overrides(cfg, args)
     summary = train_stage2(
         cfg, args.bench, args.out, stage1=args.init, resume=args.resume, max_steps=args.max_steps,

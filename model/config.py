@@ -80,6 +80,10 @@ class TransformerConfig:
     pos_scale_3d: float = 2.0  # centred node coordinates are divided by this (metres) before the Fourier PE
     coarse_dim: int = 256  # output width of the coarse features
     center_features: bool = True  # subtract each modality's mean feature before the L2 normalisation
+    # ours: add the transformer's (cross-modal) coarse tokens, interpolated to the fine level, to the fine
+    # features (bilinear over the patch grid; inverse-distance over the nearest nodes of each point)
+    fine_context: bool = False
+    fine_context_k: int = 3  # nodes interpolated per level-0 point
 
 
 @dataclass(frozen=True)

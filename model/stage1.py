@@ -64,6 +64,16 @@ class Stage1Net(nn.Module):
         self.pcd_out = nn.Linear(d, tc.coarse_dim)
         self.pos_scale_3d = float(tc.pos_scale_3d)
         self.center_features = bool(tc.center_features)
+        self.fine_context_k = int(tc.fine_context_k) if tc.fine_context else 0
+        if self.fine_context_k:
+            if ic.fine_dim != pc.fine_dim:
+                raise ValueError("transformer.fine_context needs image.fine_dim == point.fine_dim")
+            # zero-initialised: a network without the context (e.g. a published checkpoint) is the start
+            self.img_ctx = nn.Linear(d, ic.fine_dim)
+            self.pcd_ctx = nn.Linear(d, pc.fine_dim)
+            for layer in (self.img_ctx, self.pcd_ctx):
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
@@ -109,11 +119,15 @@ class Stage1Net(nn.Module):
         pcd_pos = self.pcd_pos(centred)
         img_tok, pcd_tok = self.transformer(img_tok, pcd_tok, img_pos, pcd_pos)
         img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)
+        pcd_feats_f = pcd_f
+        if self.fine_context_k:
+            img_ctx, pcd_ctx = self.fine_context(img_tok, pcd_tok, (h_c, w_c), img_map_f.shape[-2:], points)
+            img_feats_f, pcd_feats_f = img_feats_f + img_ctx, pcd_feats_f + pcd_ctx
         return Stage1Features(
             img_feats_c=self.unit(self.img_out(img_tok)),
             pcd_feats_c=self.unit(self.pcd_out(pcd_tok)),
             img_feats_f=self.unit(img_feats_f),
-            pcd_feats_f=self.unit(pcd_f),
+            pcd_feats_f=self.unit(pcd_feats_f),
             img_tokens_c=img_tok,
             pcd_tokens_c=pcd_tok,
             img_map_c=img_map_c,
@@ -123,6 +137,33 @@ class Stage1Net(nn.Module):
             img_skips=img_skips,
             pcd_skips=pcd_skips,
         )
+
+    def fine_context(
+        self,
+        img_tok: Tensor,
+        pcd_tok: Tensor,
+        hw_c: tuple[int, int],
+        hw_f: tuple[int, int],
+        points: list[Tensor],
+    ) -> tuple[Tensor, Tensor]:
+        """The transformer tokens img_tok (H_c*W_c, d) / pcd_tok (N_c, d) carried to the fine level ->
+        (H_f*W_f, C_f) bilinear over the patch grid, (N_0, C_f) inverse-distance weighted over the
+        ``fine_context_k`` nearest nodes of each level-0 point. Both vary inside a patch / node, so they give
+        the fine matching (which runs inside matched patch pairs) a cross-modal sense of position."""
+        h_c, w_c = hw_c
+        img = self.img_ctx(img_tok).transpose(0, 1).reshape(1, -1, h_c, w_c)
+        img = F.interpolate(img, size=tuple(hw_f), mode="bilinear", align_corners=False)
+        img = img.flatten(2).squeeze(0).transpose(0, 1)
+        pts, nodes, k = points[0], points[-1], self.fine_context_k
+        # k - 1 far dummy nodes keep topk's k static for any node count (exportable); their weight is 0
+        far = torch.full((k - 1, 3), 1e4, dtype=nodes.dtype, device=nodes.device)
+        dist, idx = torch.topk(torch.cdist(pts, torch.cat([nodes, far])), k, dim=1, largest=False)  # (N_0, k)
+        w = torch.where(idx < nodes.shape[0], 1.0 / (dist + 1e-3), torch.zeros_like(dist))
+        w = w / w.sum(dim=1, keepdim=True)
+        ctx = self.pcd_ctx(pcd_tok)
+        ctx = torch.cat([ctx, torch.zeros_like(ctx[:1]).expand(k - 1, -1)])
+        pcd = (ctx[idx] * w.unsqueeze(-1)).sum(dim=1)
+        return img, pcd
 
     def forward(
         self,

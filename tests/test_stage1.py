@@ -149,12 +149,24 @@ def test_fine_circle_loss_prefers_matching_features():
     assert good < bad
 
 
+def _with_fine_context(cfg):
+    import dataclasses
+
+    return cfg.replace(transformer=dataclasses.replace(cfg.transformer, fine_context=True))
+
+
 @pytest.mark.slow
-def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path):
+@pytest.mark.parametrize("fine_context", [False, True])
+def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, fine_context):
     """The dynamo exporter with dynamic point counts; onnxruntime matches torch on another cloud."""
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)
+    if fine_context:
+        cfg = _with_fine_context(cfg)
     net = Stage1Net(cfg).eval()
+    if fine_context:  # the context layers start at zero: make them matter
+        for layer in (net.img_ctx, net.pcd_ctx):
+            torch.nn.init.normal_(layer.weight)
     n = [torch.export.Dim(f"n{i}", min=4) for i in range(cfg.point.num_stages)]
     L = cfg.point.num_stages
     dyn = ({}, [{0: d} for d in n], [{0: d} for d in n], [{0: n[i + 1]} for i in range(L - 1)],
@@ -175,6 +187,39 @@ def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path):
     for a, b in zip(outs, ref):
         assert a.shape == b.shape
         assert np.abs(a - b).max() <= 1e-4 * max(1.0, np.abs(b).max())
+
+
+def test_fine_context_starts_neutral_and_interpolates(cfg, sample):
+    """transformer.fine_context: zero-initialised, so a net loaded from one without it gives the same
+    features; with weights, a point on a node takes that node's token, points between nodes a blend, and the
+    image context is the bilinear upsampling of the patch tokens."""
+    torch.manual_seed(0)
+    base = Stage1Net(cfg).eval()
+    net = Stage1Net(_with_fine_context(cfg)).eval()
+    missing, unexpected = net.load_state_dict(base.state_dict(), strict=False)
+    assert sorted(missing) == ["img_ctx.bias", "img_ctx.weight", "pcd_ctx.bias", "pcd_ctx.weight"]
+    assert not unexpected
+    inputs = torch_inputs(sample)
+    with torch.no_grad():
+        for a, b in zip(base(*inputs), net(*inputs)):
+            torch.testing.assert_close(a, b)
+    for layer in (net.img_ctx, net.pcd_ctx):
+        torch.nn.init.normal_(layer.weight)
+    d = cfg.transformer.d_model
+    nodes = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]])
+    points = [torch.tensor([[0.0, 0, 0], [0.5, 0, 0], [0.25, 0, 0]]), nodes]
+    pcd_tok, img_tok = torch.randn(4, d), torch.randn(6, d)
+    with torch.no_grad():
+        img, pcd = net.fine_context(img_tok, pcd_tok, (2, 3), (4, 6), points)
+        node_ctx, img_ctx = net.pcd_ctx(pcd_tok), net.img_ctx(img_tok)
+    for i, dist in enumerate([torch.tensor([0.0, 1.0, 2.0]), torch.tensor([0.5, 0.5, 4.25**0.5])]):
+        w = 1.0 / (dist + 1e-3)  # the 3 nearest nodes 0, 1, 2 of points 0 and 1
+        torch.testing.assert_close(pcd[i], (w[:, None] * node_ctx[:3]).sum(0) / w.sum())
+    assert (pcd[0] - node_ctx[0]).norm() < 0.01 * node_ctx[0].norm()  # on a node: that node's token
+    assert not torch.allclose(pcd[1], pcd[2], atol=1e-3)  # varies inside the node's region
+    grid = img_ctx.T.reshape(1, -1, 2, 3)
+    ref = torch.nn.functional.interpolate(grid, size=(4, 6), mode="bilinear", align_corners=False)
+    torch.testing.assert_close(img, ref.flatten(2)[0].T)
 
 
 def test_output_features_ignore_a_shared_component(cfg):

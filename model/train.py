@@ -483,7 +483,7 @@ def train_stage1(
             raise GripInputError(init, f"--init weights do not fit the config (unexpected {unexpected[:5]})",
                                  field="weights")  # fmt: skip
         if missing and dist_info.main:
-            _log(f"--init {init}: {len(missing)} tensors not in it keep their initialisation ({missing[:4]} ...)")
+            _log(f"--init {init}: {len(missing)} tensors not in it keep their initialisation {missing[:4]}")
     wrapper: nn.Module = Stage1Training(net)
     optimizer = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     state = restore_state(last, net, optimizer) if resume else TrainState()

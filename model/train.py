@@ -478,7 +478,12 @@ def train_stage1(
         from model.inference import load_checkpoint
 
         src, _, _ = load_checkpoint(init)
-        missing, unexpected = net.load_state_dict(src.state_dict(), strict=False)
+        try:
+            missing, unexpected = net.load_state_dict(src.state_dict(), strict=False)
+        except RuntimeError as exc:  # a shape differs
+            raise GripInputError(
+                init, f"--init weights do not fit the config: {exc}", field="weights"
+            ) from None
         if unexpected:
             raise GripInputError(init, f"--init weights do not fit the config (unexpected {unexpected[:5]})",
                                  field="weights")  # fmt: skip

@@ -69,6 +69,27 @@ def test_train_resume_eval_commands(bench, tmp_path):
     card = json.loads((run / "last.json").read_text())
     assert (card["step"], card["config"]["train"]["epochs"]) == (12, 3)
     assert main([*args, "--resume", "--epochs", "0"]) == 2
+    # --init into a config with the fine context: the new layers start at zero, the rest from the run
+    ctx = tmp_path / "ctx.yaml"
+    ctx.write_text(f"base: {TINY}\nname: tiny-ctx\ntransformer:\n  fine_context: true\n")
+    init_args = ["train", "--config", str(ctx), "--bench", str(bench), "--stage", "1", "--quiet"]
+    assert main([*init_args, "--out", str(tmp_path / "ctx"), "--init", str(run), "--max-steps", "1"]) == 0
+    assert "model.img_ctx.weight" in load_file(str(tmp_path / "ctx" / "last.safetensors"))
+    wide = tmp_path / "wide.yaml"
+    wide.write_text(f"base: {TINY}\nname: tiny-wide\ntransformer:\n  d_model: 48\n")
+    bad = [
+        "train",
+        "--config",
+        str(wide),
+        "--bench",
+        str(bench),
+        "--stage",
+        "1",
+        "--quiet",
+        "--init",
+        str(run),
+    ]
+    assert main([*bad, "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 2
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
     res = json.loads(out.read_text())

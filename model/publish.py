@@ -1,12 +1,14 @@
 """Publish a trained checkpoint for committing: model weights only (optionally float16) + JSON card.
 
     python -m model.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT] [--data TEXT] [--command TEXT]
-        [--eval NAME=EVAL.json ...]
+        [--eval NAME=EVAL.json ...] [--matching KEY=VALUE ...]
 
 writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resolved config, stage, step,
 epoch, val metrics, dtype, sha256 of the weights, and what it was trained on / with, plus the mean and
-per-scene numbers of the given ``grip eval`` JSONs). ``model.inference.load_checkpoint`` reads it back
-(float16 weights are cast to float32).
+per-scene numbers of the given ``grip eval`` JSONs). ``--matching`` replaces matching settings of the
+card's config (values chosen on val, e.g. by benchmarks/matching_sweep.py; listed under
+``matching_changed``). ``model.inference.load_checkpoint`` reads it back (float16 weights are cast to
+float32).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 def publish(
     src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None,
     data: str | None = None, command: str | None = None, evals: dict[str, Path] | None = None,
+    matching: dict[str, float] | None = None,
 ) -> Path:  # fmt: skip
     from safetensors.torch import load_file, save_file
 
@@ -38,6 +41,12 @@ def publish(
     keys = ("stage", "step", "epoch", "metrics", "best", "config", "format", "stage1")
     keep = {k: card[k] for k in keys if k in card}
     keep.update(dtype="float16" if half else "float32", sha256=digest, source=str(src))
+    if matching:
+        from model.config import config_from_dict
+
+        keep["config"] = {**keep["config"], "matching": {**keep["config"]["matching"], **matching}}
+        config_from_dict(keep["config"], "--matching")  # unknown keys / bad values are an error here
+        keep["matching_changed"] = {k: [card["config"]["matching"].get(k), v] for k, v in matching.items()}
     for key, value in (("note", note), ("data", data), ("command", command)):
         if value:
             keep[key] = value
@@ -60,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--command", default=None, help="the training command")
     parser.add_argument("--eval", action="append", default=[], metavar="NAME=EVAL.json",
                         help="attach a grip eval JSON's numbers under NAME (repeatable)")  # fmt: skip
+    parser.add_argument("--matching", action="append", default=[], metavar="KEY=VALUE",
+                        help="replace a matching setting of the card's config (repeatable)")  # fmt: skip
     args = parser.parse_args(argv)
     evals = {}
     for item in args.eval:
@@ -67,8 +78,22 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not Path(eval_path).is_file():
             parser.error(f"--eval {item!r}: expected NAME=EXISTING_FILE.json")
         evals[name] = Path(eval_path)
-    path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,
-                   command=args.command, evals=evals)  # fmt: skip
+    matching = {}
+    for item in args.matching:
+        name, sep, value = item.partition("=")
+        try:
+            matching[name] = float(value) if "." in value else int(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            parser.error(f"--matching {item!r}: expected KEY=NUMBER")
+    from grip.errors import GripInputError
+
+    try:
+        path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,
+                       command=args.command, evals=evals, matching=matching)  # fmt: skip
+    except GripInputError as exc:
+        parser.error(str(exc))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")
     return 0
 

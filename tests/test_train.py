@@ -12,6 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip.cli import main  # noqa: E402
+from grip.errors import GripInputError  # noqa: E402
 from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
@@ -128,6 +129,12 @@ def test_train_resume_eval_commands(bench, tmp_path):
     half, _, card = load_checkpoint(weights)
     assert card["dtype"] == "float16" and len(card["sha256"]) == 64
     assert card["data"] == "toy bench" and card["evaluations"]["toy_test"]["mean"] == merged["mean"]
+    tuned = publish(run, tmp_path / "pub" / "tuned", matching={"coarse_k": 1, "fine_min_similarity": 0.3})
+    _, tuned_cfg, tuned_card = load_checkpoint(tuned)
+    assert (tuned_cfg.matching.coarse_k, tuned_cfg.matching.fine_min_similarity) == (1, 0.3)
+    assert tuned_card["matching_changed"]["coarse_k"] == [cfg.matching.coarse_k, 1]
+    with pytest.raises(GripInputError):
+        publish(run, tmp_path / "pub" / "bad", matching={"coarse_kk": 1})
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
     sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))
     with torch.no_grad():

@@ -1,0 +1,102 @@
+"""Tune the matching settings of a stage-1 checkpoint on val: the network runs once per pair, then every
+combination of the given ``grip.matching.MatchingConfig`` values is matched and solved (score-guided
+PnP-RANSAC, as ``grip eval``) and scored with ``grip.metrics`` (IR, FMR, RR at 10 cm, mean over pairs).
+
+    python benchmarks/matching_sweep.py CKPT --bench data/synth-s2 --split val --pairs 24 \\
+        --grid coarse_k=1,3 fine_min_similarity=0.3,0.5,0.7 max_correspondences=256,1024,2048
+
+Select on val, then run the chosen setting once on test (a grid of single values) and publish it with
+``python -m model.publish ... --matching KEY=VALUE``. ``--json`` writes every row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+
+from grip.matching import MatchingConfig
+
+FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
+
+
+def parse_grid(items: list[str]) -> dict[str, list[float | int]]:
+    """["coarse_k=1,3", ...] -> {"coarse_k": [1, 3], ...}; names must be MatchingConfig fields."""
+    grid: dict[str, list[float | int]] = {}
+    for item in items:
+        name, sep, values = item.partition("=")
+        if not sep or name not in FIELDS or not values:
+            raise SystemExit(f"--grid {item!r}: expected NAME=V1,V2,... with NAME one of {sorted(FIELDS)}")
+        cast = int if FIELDS[name] in (int, "int") else float
+        try:
+            grid[name] = [cast(v) for v in values.split(",")]
+        except ValueError:
+            raise SystemExit(f"--grid {item!r}: the values must be {cast.__name__}s") from None
+    return grid
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--bench", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--pairs", type=int, default=24, help="pairs spread over the split (0: all)")
+    p.add_argument("--grid", nargs="+", default=[], metavar="NAME=V1,V2")
+    p.add_argument("--json", help="write every row here")
+    args = p.parse_args(argv)
+    grid = parse_grid(args.grid)
+
+    import torch
+    from tqdm import tqdm
+
+    torch.set_num_threads(1)
+    from grip import metrics
+    from model.data import PairDataset
+    from model.inference import (
+        features_numpy,
+        load_checkpoint,
+        match_and_solve,
+        pair_result,
+        replace_matching,
+    )
+    from model.train import spread_indices
+
+    net, cfg, card = load_checkpoint(args.checkpoint)
+    ds = PairDataset(args.bench, args.split, cfg, train=False)
+    index = range(len(ds)) if args.pairs <= 0 else spread_indices(len(ds), args.pairs)
+    settings = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] or [{}]
+    results: list[list[metrics.PairResult]] = [[] for _ in settings]
+    for i in tqdm(list(index), desc="pairs", unit="pair"):
+        s = ds[int(i)]
+        feats = features_numpy(net, s)
+        for j, setting in enumerate(settings):
+            results[j].append(pair_result(s, match_and_solve(feats, s, replace_matching(cfg, **setting))))
+    rows = []
+    for setting, res in zip(settings, results):
+        ir = np.array([r.inlier_ratio for r in res])
+        rr = np.array([r.registered() for r in res])
+        rows.append({**setting, "IR": 100 * ir.mean(), "FMR": 100 * (ir >= 0.1).mean(), "RR": 100 * rr.mean(),
+                     "pairs": len(res)})  # fmt: skip
+    default = {k: getattr(cfg.matching, k) for k in grid}
+    print(
+        f"{args.checkpoint} (step {card.get('step')}), {args.split}, {len(index)} pairs; * = the checkpoint's"
+    )
+    print("  ".join([f"{k:>20}" for k in grid] + [f"{k:>6}" for k in ("IR %", "FMR %", "RR %")]))
+    for row in sorted(rows, key=lambda r: (-r["RR"], -r["IR"])):
+        mark = " *" if all(row[k] == v for k, v in default.items()) else ""
+        print(
+            "  ".join([f"{row[k]:>20}" for k in grid] + [f"{row[k]:6.2f}" for k in ("IR", "FMR", "RR")])
+            + mark
+        )
+    if args.json:
+        Path(args.json).write_text(json.dumps({"checkpoint": str(args.checkpoint), "split": args.split,
+                                               "rows": rows}, indent=1))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -30,6 +30,12 @@ def test_configs_load_and_roundtrip():
     paper = load_config(ROOT / "configs" / "paper.yaml")
     assert paper.point.widths == (128, 256, 512) and paper.image.widths == (128, 128, 256, 512)
     assert (paper.image.input_height, paper.image.input_width) == (480, 640)
+    ctx, small = (
+        load_config(ROOT / "configs" / "cpu-small-ctx.yaml"),
+        load_config(ROOT / "configs" / "cpu-small.yaml"),
+    )
+    assert ctx.transformer.fine_context and not small.transformer.fine_context
+    assert ctx.replace(name=small.name, transformer=small.transformer) == small
 
 
 def test_network_shapes_and_normalisation(cfg, sample):

@@ -1,0 +1,43 @@
+"""The committed weights under weights/: each file is the one its card names (sha256), loads into the config
+its card holds, and produces finite unit features on a toy pair."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from model.data import prepare_sample  # noqa: E402
+from model.inference import load_checkpoint, torch_inputs  # noqa: E402
+from model.inference_stage2 import load_stage2_checkpoint  # noqa: E402
+from model.toydata import toy_pair  # noqa: E402
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
+CARDS = sorted(WEIGHTS.glob("*.json"))
+
+
+def test_weights_are_committed():
+    assert {p.stem for p in CARDS} >= {"stage1-cpu-small", "stage2-cpu-small"}
+
+
+@pytest.mark.parametrize("card_path", CARDS, ids=[p.stem for p in CARDS])
+def test_committed_weights_match_their_card_and_load(card_path):
+    card = json.loads(card_path.read_text())
+    weights = card_path.with_suffix(".safetensors")
+    assert hashlib.sha256(weights.read_bytes()).hexdigest() == card["sha256"]
+    assert weights.stat().st_size <= 25e6
+    assert {"data", "command", "evaluations"} <= set(card)
+    if card.get("stage", 1) == 2:
+        load_stage2_checkpoint(weights)
+        return
+    net, cfg, _ = load_checkpoint(weights)
+    rgb, depth, cloud, K, T = toy_pair(cfg.image.input_height, cfg.image.input_width, seed=3)
+    sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))
+    with torch.no_grad():
+        for t in net(*torch_inputs(sample)):
+            assert torch.isfinite(t).all()
+            torch.testing.assert_close(t.norm(dim=1), torch.ones(len(t)), atol=1e-3, rtol=0)

@@ -98,6 +98,20 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert set(res["mean"]) >= {"IR", "FMR", "RR", "RRE", "RTE"}
     assert len(res["pairs"]) == 2 and set(res["scenes"]) == {"toy-a", "toy-b"}
     assert list(res["rr_curve"]) == [str(t) for t in range(2, 11)]
+    # the matching sweep scores the checkpoint's own setting as grip eval does (one pair per scene here)
+    sweep = [sys.executable, str(ROOT / "benchmarks" / "matching_sweep.py"), str(run), "--bench", str(bench),
+             "--split", "test", "--pairs", "0"]  # fmt: skip
+    k = load_config(TINY).matching.coarse_k
+    done = subprocess.run([*sweep, "--grid", f"coarse_k=1,{k}", "--json", str(tmp_path / "sweep.json")],
+                          capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "sweep.json").read_text())["rows"]
+    assert [r["coarse_k"] for r in rows] == [1, k] and rows[1]["pairs"] == 2
+    assert rows[1]["IR"] == pytest.approx(res["mean"]["IR"]) and rows[1]["RR"] == pytest.approx(
+        res["mean"]["RR"]
+    )
+    bad = subprocess.run([*sweep, "--grid", "coarse_kk=1"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and "coarse_kk" in bad.stderr
     # two shards merged give the same table as one run
     from model.commands_eval import merge
 

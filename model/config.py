@@ -124,6 +124,7 @@ class TrainConfig:
     aug_rotation_deg: float = 10.4
     aug_translation_sigma: float = 0.058
     aug_jitter: float = 0.0025
+    context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
 
 
 @dataclass(frozen=True)

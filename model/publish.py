@@ -30,6 +30,11 @@ def publish(
 
     weights, card_path = checkpoint_paths(src)
     card = json.loads(card_path.read_text())
+    if matching:  # checked before anything is written
+        from model.config import config_from_dict
+
+        config = {**card["config"], "matching": {**card["config"]["matching"], **matching}}
+        config_from_dict(config, "--matching")  # unknown keys / bad values are an error here
     tensors = {k: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
     if half:
         tensors = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
@@ -42,10 +47,7 @@ def publish(
     keep = {k: card[k] for k in keys if k in card}
     keep.update(dtype="float16" if half else "float32", sha256=digest, source=str(src))
     if matching:
-        from model.config import config_from_dict
-
-        keep["config"] = {**keep["config"], "matching": {**keep["config"]["matching"], **matching}}
-        config_from_dict(keep["config"], "--matching")  # unknown keys / bad values are an error here
+        keep["config"] = config
         keep["matching_changed"] = {k: [card["config"]["matching"].get(k), v] for k, v in matching.items()}
     for key, value in (("note", note), ("data", data), ("command", command)):
         if value:

@@ -368,7 +368,7 @@ def run_training(
     while s.epoch < tc.epochs and not stop:
         lr = tc.lr * tc.lr_decay**s.epoch
         for g in optimizer.param_groups:
-            g["lr"] = lr
+            g["lr"] = lr * g.get("lr_scale", 1.0)
         train_set.set_epoch(s.epoch)
         order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
         loader = torch.utils.data.DataLoader(
@@ -453,6 +453,17 @@ def run_training(
 
 
 # ----------------------------------------------------------------------------- the stage-1 trainer
+def stage1_param_groups(net: Stage1Net, context_lr_scale: float) -> list[dict[str, Any]]:
+    """Adam parameter groups: everything at the run's lr, the fine-context layers (when the config has them)
+    in a second group at ``context_lr_scale`` times it (``lr_scale``, applied every epoch by the loop)."""
+    ctx = [p for n, p in net.named_parameters() if n.split(".")[0] in ("img_ctx", "pcd_ctx")]
+    rest = [p for n, p in net.named_parameters() if n.split(".")[0] not in ("img_ctx", "pcd_ctx")]
+    groups: list[dict[str, Any]] = [{"params": rest}]
+    if ctx:
+        groups.append({"params": ctx, "lr_scale": float(context_lr_scale)})
+    return groups
+
+
 LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s", "data_s", "points",
               "nodes", "gt"]  # fmt: skip
 
@@ -490,7 +501,8 @@ def train_stage1(
         if missing and dist_info.main:
             _log(f"--init {init}: {len(missing)} tensors not in it keep their initialisation {missing[:4]}")
     wrapper: nn.Module = Stage1Training(net)
-    optimizer = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale), lr=tc.lr,
+                                 weight_decay=tc.weight_decay)  # fmt: skip
     state = restore_state(last, net, optimizer) if resume else TrainState()
     if dist_info.world > 1:
         wrapper = nn.parallel.DistributedDataParallel(wrapper)

@@ -72,10 +72,13 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert main([*args, "--resume", "--epochs", "0"]) == 2
     # --init into a config with the fine context: the new layers start at zero, the rest from the run
     ctx = tmp_path / "ctx.yaml"
-    ctx.write_text(f"base: {TINY}\nname: tiny-ctx\ntransformer:\n  fine_context: true\n")
+    ctx.write_text(f"base: {TINY}\nname: tiny-ctx\ntransformer:\n  fine_context: true\n"
+                   "train:\n  context_lr_scale: 10.0\n")  # fmt: skip
     init_args = ["train", "--config", str(ctx), "--bench", str(bench), "--stage", "1", "--quiet"]
     assert main([*init_args, "--out", str(tmp_path / "ctx"), "--init", str(run), "--max-steps", "1"]) == 0
     assert "model.img_ctx.weight" in load_file(str(tmp_path / "ctx" / "last.safetensors"))
+    groups = json.loads((tmp_path / "ctx" / "last.json").read_text())["optimizer"]["param_groups"]
+    assert len(groups) == 2 and groups[1]["lr"] == pytest.approx(10 * groups[0]["lr"])  # the context layers
     wide = tmp_path / "wide.yaml"
     wide.write_text(f"base: {TINY}\nname: tiny-wide\ntransformer:\n  d_model: 48\n")
     bad = [
@@ -149,6 +152,7 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert tuned_card["matching_changed"]["coarse_k"] == [cfg.matching.coarse_k, 1]
     with pytest.raises(GripInputError):
         publish(run, tmp_path / "pub" / "bad", matching={"coarse_kk": 1})
+    assert not (tmp_path / "pub" / "bad.safetensors").exists()
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
     sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))
     with torch.no_grad():

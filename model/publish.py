@@ -61,6 +61,16 @@ def publish(
     return path
 
 
+def _number(text: str) -> int | float | None:
+    """'2' -> 2, '0.5' / '1e-3' -> float, anything else -> None."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m model.publish", description=__doc__.splitlines()[0])
     parser.add_argument("src")
@@ -82,13 +92,11 @@ def main(argv: list[str] | None = None) -> int:
         evals[name] = Path(eval_path)
     matching = {}
     for item in args.matching:
-        name, sep, value = item.partition("=")
-        try:
-            matching[name] = float(value) if "." in value else int(value)
-        except ValueError:
-            sep = ""
-        if not sep:
+        name, _, value = item.partition("=")
+        number = _number(value)
+        if not name or number is None:
             parser.error(f"--matching {item!r}: expected KEY=NUMBER")
+        matching[name] = number
     from grip.errors import GripInputError
 
     try:

@@ -43,6 +43,8 @@ class Stage1Features:
 
 
 class Stage1Net(nn.Module):
+    CONTEXT_LAYERS = ("img_ctx", "pcd_ctx")  # the modules of transformer.fine_context
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         ic, pc, tc = config.image, config.point, config.transformer

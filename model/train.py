@@ -456,8 +456,9 @@ def run_training(
 def stage1_param_groups(net: Stage1Net, context_lr_scale: float) -> list[dict[str, Any]]:
     """Adam parameter groups: everything at the run's lr, the fine-context layers (when the config has them)
     in a second group at ``context_lr_scale`` times it (``lr_scale``, applied every epoch by the loop)."""
-    ctx = [p for n, p in net.named_parameters() if n.split(".")[0] in ("img_ctx", "pcd_ctx")]
-    rest = [p for n, p in net.named_parameters() if n.split(".")[0] not in ("img_ctx", "pcd_ctx")]
+    ctx, rest = [], []
+    for name, p in net.named_parameters():
+        (ctx if name.split(".")[0] in net.CONTEXT_LAYERS else rest).append(p)
     groups: list[dict[str, Any]] = [{"params": rest}]
     if ctx:
         groups.append({"params": ctx, "lr_scale": float(context_lr_scale)})

@@ -81,18 +81,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert len(groups) == 2 and groups[1]["lr"] == pytest.approx(10 * groups[0]["lr"])  # the context layers
     wide = tmp_path / "wide.yaml"
     wide.write_text(f"base: {TINY}\nname: tiny-wide\ntransformer:\n  d_model: 48\n")
-    bad = [
-        "train",
-        "--config",
-        str(wide),
-        "--bench",
-        str(bench),
-        "--stage",
-        "1",
-        "--quiet",
-        "--init",
-        str(run),
-    ]
+    bad = ["train", "--config", str(wide), "--bench", str(bench), "--stage", "1", "--quiet", "--init",
+           str(run)]  # fmt: skip
     assert main([*bad, "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 2
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0

@@ -1,4 +1,4 @@
-"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1]``."""
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1 [--init-partial]]``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--init", help="initialise from a checkpoint or run folder (stage 2: the stage-1 run)"
     )
+    parser.add_argument("--init-partial", action="store_true", help="with --init: skip the checkpoint's "
+                        "tensors the config lacks or shapes differently (logged) instead of failing")  # fmt: skip
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)")
     parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
     parser.add_argument("--epochs", type=int, default=None, help="override train.epochs (with --resume: "
@@ -50,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.init_partial and (args.stage == 2 or not args.init):
+        raise GripInputError("--init-partial", "applies to --init of a stage-1 run")
     if args.stage == 2:
         try:
             stage2 = importlib.import_module("model.train_stage2")
@@ -72,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
     cfg = train_overrides(cfg, args)
     summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
+                           init_partial=args.init_partial,
                            max_steps=args.max_steps,
                            quiet=args.quiet)  # fmt: skip
     print(json.dumps(summary, indent=1))

@@ -465,13 +465,32 @@ def stage1_param_groups(net: Stage1Net, context_lr_scale: float) -> list[dict[st
     return groups
 
 
+def init_weights(net: nn.Module, src: dict[str, Tensor], name: str, *, partial: bool) -> tuple[list[str], list[str]]:
+    """Load ``src`` into ``net`` for ``--init``; returns (loaded keys, skipped source keys).
+
+    Tensors of ``net`` that ``src`` lacks keep their initialisation (a layer the source run did not have).
+    A source tensor of another shape, or one ``net`` lacks, is an error unless ``partial`` (then skipped:
+    e.g. the encoder and image backbone of a 4-stage run carried into a 3-stage config).
+    """
+    own = net.state_dict()
+    skipped = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
+    if skipped and not partial:
+        detail = [f"{k} {tuple(src[k].shape)} vs {tuple(own[k].shape) if k in own else 'absent'}"
+                  for k in skipped[:3]]  # fmt: skip
+        raise GripInputError(name, f"--init weights do not fit the config ({len(skipped)} tensors: "
+                             f"{'; '.join(detail)}); --init-partial skips them", field="weights")  # fmt: skip
+    kept = {k: v for k, v in src.items() if k not in skipped}
+    net.load_state_dict(kept, strict=False)
+    return list(kept), skipped
+
+
 LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s", "data_s", "points",
               "nodes", "gt"]  # fmt: skip
 
 
 def train_stage1(
     cfg: ModelConfig, bench: str | Path, out: str | Path, *, resume: bool = False, init: str | None = None,
-    max_steps: int | None = None, quiet: bool = False,
+    init_partial: bool = False, max_steps: int | None = None, quiet: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Train stage 1 on ``bench`` into ``out``. Returns a summary (steps, best val metrics, timing)."""
     dist_info = _init_distributed()
@@ -490,17 +509,11 @@ def train_stage1(
         from model.inference import load_checkpoint
 
         src, _, _ = load_checkpoint(init)
-        try:
-            missing, unexpected = net.load_state_dict(src.state_dict(), strict=False)
-        except RuntimeError as exc:  # a shape differs
-            raise GripInputError(
-                init, f"--init weights do not fit the config: {exc}", field="weights"
-            ) from None
-        if unexpected:
-            raise GripInputError(init, f"--init weights do not fit the config (unexpected {unexpected[:5]})",
-                                 field="weights")  # fmt: skip
-        if missing and dist_info.main:
-            _log(f"--init {init}: {len(missing)} tensors not in it keep their initialisation {missing[:4]}")
+        kept, skipped = init_weights(net, src.state_dict(), init, partial=init_partial)
+        if dist_info.main:
+            missing = [k for k in net.state_dict() if k not in kept]
+            _log(f"--init {init}: {len(kept)} tensors loaded, {len(missing)} keep their initialisation "
+                 f"{missing[:4]}" + (f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""))
     wrapper: nn.Module = Stage1Training(net)
     optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale), lr=tc.lr,
                                  weight_decay=tc.weight_decay)  # fmt: skip

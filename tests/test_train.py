@@ -1,5 +1,6 @@
 """Training: a tiny-config overfit whose loss falls, and the train / resume / eval commands end to end."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -84,6 +85,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
     bad = ["train", "--config", str(wide), "--bench", str(bench), "--stage", "1", "--quiet", "--init",
            str(run)]  # fmt: skip
     assert main([*bad, "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 2
+    # --init-partial: the tensors of another shape keep their initialisation (test_init_weights_partial)
+    assert main([*bad, "--init-partial", "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 0
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
     res = json.loads(out.read_text())
@@ -180,3 +183,24 @@ def test_ddp_two_processes(bench, tmp_path):
     card = json.loads((run / "last.json").read_text())
     assert card["step"] == 2
     assert "world 2" in res.stderr
+
+
+def test_init_weights_partial():
+    """--init-partial copies every tensor that fits and leaves the others at their initialisation; without it
+    a misfit is a GripInputError naming the tensors."""
+    from model.train import init_weights
+
+    tiny = load_config(TINY)
+    torch.manual_seed(0)
+    src = Stage1Net(tiny).state_dict()
+    torch.manual_seed(1)
+    net = Stage1Net(tiny.replace(transformer=dataclasses.replace(tiny.transformer, d_model=48)))
+    fresh = {k: v.clone() for k, v in net.state_dict().items()}
+    with pytest.raises(GripInputError, match="--init-partial"):
+        init_weights(net, src, "src.safetensors", partial=False)
+    kept, skipped = init_weights(net, src, "src.safetensors", partial=True)
+    own = net.state_dict()
+    assert "img_in.weight" in skipped and torch.equal(own["img_in.weight"], fresh["img_in.weight"])
+    backbone = [k for k in kept if k.startswith("image_backbone.")]
+    assert backbone and all(torch.equal(own[k], src[k]) for k in backbone)
+    assert set(kept) | set(skipped) == set(src)

@@ -465,7 +465,9 @@ def stage1_param_groups(net: Stage1Net, context_lr_scale: float) -> list[dict[st
     return groups
 
 
-def init_weights(net: nn.Module, src: dict[str, Tensor], name: str, *, partial: bool) -> tuple[list[str], list[str]]:
+def init_weights(
+    net: nn.Module, src: dict[str, Tensor], name: str, *, partial: bool
+) -> tuple[list[str], list[str]]:
     """Load ``src`` into ``net`` for ``--init``; returns (loaded keys, skipped source keys).
 
     Tensors of ``net`` that ``src`` lacks keep their initialisation (a layer the source run did not have).
@@ -512,8 +514,9 @@ def train_stage1(
         kept, skipped = init_weights(net, src.state_dict(), init, partial=init_partial)
         if dist_info.main:
             missing = [k for k in net.state_dict() if k not in kept]
+            extra = f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""
             _log(f"--init {init}: {len(kept)} tensors loaded, {len(missing)} keep their initialisation "
-                 f"{missing[:4]}" + (f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""))
+                 f"{missing[:4]}{extra}")
     wrapper: nn.Module = Stage1Training(net)
     optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale), lr=tc.lr,
                                  weight_decay=tc.weight_decay)  # fmt: skip

@@ -1,4 +1,4 @@
-"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial]``.
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1 [--init-partial]]``
 """
 
 from __future__ import annotations
@@ -26,8 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--init", help="initialise from a checkpoint or run folder (stage 2: the stage-1 run)"
     )
-    parser.add_argument("--init-partial", action="store_true", help="with --init: skip the "
-                        "checkpoint's tensors the config lacks or shapes differently (logged) instead of failing")  # fmt: skip
+    parser.add_argument(
+        "--init-partial", action="store_true",
+        help="with --init: skip the checkpoint's tensors the config lacks or shapes differently (logged)",
+    )  # fmt: skip
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)")
     parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
     parser.add_argument("--epochs", type=int, default=None, help="override train.epochs (with --resume: "

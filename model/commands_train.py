@@ -1,5 +1,4 @@
-"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1 [--init-partial]]``
-"""
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial]``"""
 
 from __future__ import annotations
 

@@ -515,8 +515,10 @@ def train_stage1(
         if dist_info.main:
             missing = [k for k in net.state_dict() if k not in kept]
             extra = f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""
-            _log(f"--init {init}: {len(kept)} tensors loaded, {len(missing)} keep their initialisation "
-                 f"{missing[:4]}{extra}")
+            _log(
+                f"--init {init}: {len(kept)} tensors loaded, {len(missing)} keep their initialisation "
+                f"{missing[:4]}{extra}"
+            )
     wrapper: nn.Module = Stage1Training(net)
     optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale), lr=tc.lr,
                                  weight_decay=tc.weight_decay)  # fmt: skip

@@ -1,4 +1,4 @@
-"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial]``"""
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial]``."""  # noqa: E501
 
 from __future__ import annotations
 

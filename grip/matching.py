@@ -10,9 +10,7 @@ Inputs are L2-normalised features from the stage-1/2 networks:
 Coarse matching is a mutual top-k on feature distance over valid patches x valid nodes; each
 matched (patch, node) pair is refined by a mutual top-k between the patch's fine pixels and the
 node's point patch (each fine point belongs to its nearest node, at most 128 per node, nodes with
-<= 5 points dropped). The best ``max_correspondences`` by fine similarity are kept for PnP; with
-``coarse_score_weight`` w > 0 they are ranked (and scored for PnP) by fine cosine + w x the coarse cosine of
-the patch pair they come from (**ours**: the fine level alone does not say which coarse pairs are right).
+<= 5 points dropped). The best ``max_correspondences`` by fine similarity are kept for PnP.
 """
 
 from __future__ import annotations
@@ -33,7 +31,6 @@ class MatchingConfig:
     max_correspondences: int = 2048
     patch_max_points: int = 128
     patch_min_points: int = 5
-    coarse_score_weight: float = 0.0
 
 
 @dataclass
@@ -42,7 +39,7 @@ class Correspondences:
 
     pixel_index: np.ndarray  # (K,) int64 into the fine pixel grid (row-major)
     point_index: np.ndarray  # (K,) int64 into the fine points
-    scores: np.ndarray  # (K,) float32, fine cosine (+ coarse_score_weight x the pair's coarse cosine)
+    scores: np.ndarray  # (K,) float32, fine cosine similarity
     coarse_img: np.ndarray  # (P,) int64 matched image patches
     coarse_pcd: np.ndarray  # (P,) int64 matched point nodes
     coarse_scores: np.ndarray  # (P,) float32
@@ -162,13 +159,11 @@ def fine_matching(
     img_pixel_mask: np.ndarray | None = None,
     k: int = 1,
     min_similarity: float = 0.75,
-    coarse_scores: np.ndarray | None = None,
-    coarse_weight: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual top-k between the fine pixels of each matched patch and the points of its node.
     img_feats_f (H_f*W_f, C), pcd_feats_f (N_f, C), img_patch_index (M, r*r), pcd_patch_index /
-    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd / coarse_scores (P,). Returns pixel (K,), point (K,)
-    indices and scores (K,) = fine cosine + coarse_weight x the pair's coarse score, unsorted."""
+    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,). Returns pixel (K,), point (K,) indices
+    and cosine scores (K,), unsorted."""
     if len(coarse_img) == 0:
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0, np.float32)
@@ -187,10 +182,7 @@ def fine_matching(
         sim[~np.broadcast_to(pm[:, :, None], sim.shape)] = -np.inf
     mutual = _mutual_topk(sim, k) & (sim > min_similarity)
     p, r, s = np.nonzero(mutual)
-    scores = sim[p, r, s]
-    if coarse_weight and coarse_scores is not None:
-        scores = scores + coarse_weight * np.asarray(coarse_scores, np.float32)[p]
-    return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), scores.astype(np.float32)
+    return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), sim[p, r, s].astype(np.float32)
 
 
 def top_correspondences(
@@ -243,8 +235,6 @@ def match(
         img_pixel_mask=img_pixel_mask,
         k=config.fine_k,
         min_similarity=config.fine_min_similarity,
-        coarse_scores=cs,
-        coarse_weight=config.coarse_score_weight,
     )
     pi, qi, sc = top_correspondences(pi, qi, sc, config.max_correspondences)
     return Correspondences(pi, qi, sc, ci, cp, cs)

@@ -90,22 +90,6 @@ def test_fine_matching_within_patch_pairs():
     assert 7 not in pix.tolist()
 
 
-def test_fine_scores_add_the_weighted_coarse_score():
-    """coarse_weight ranks a match of a confident coarse pair above a slightly better one of a weak pair."""
-    img_f = _unit(np.array([[1.0, 0.0], [1.0, -0.5], [1.0, 0.3], [1.0, -0.5]]))  # two 1x2-pixel patches
-    pcd_f = _unit(np.array([[1.0, 0.1], [1.0, 0.3]]))  # one point per node
-    img_idx, pcd_idx, pcd_mask = np.array([[0, 1], [2, 3]]), np.array([[0], [1]]), np.ones((2, 1), bool)
-    pairs = dict(coarse_img=np.array([0, 1]), coarse_pcd=np.array([0, 1]), k=1, min_similarity=0.5)
-    pix, _, sc = fine_matching(img_f, pcd_f, img_idx, pcd_idx, pcd_mask, **pairs)
-    fine = dict(zip(pix.tolist(), sc.tolist()))
-    pix_w, _, sc_w = fine_matching(img_f, pcd_f, img_idx, pcd_idx, pcd_mask, **pairs,
-                                   coarse_scores=np.array([0.9, 0.1]), coarse_weight=0.5)  # fmt: skip
-    weighted = dict(zip(pix_w.tolist(), sc_w.tolist()))
-    assert set(fine) == set(weighted) == {0, 2}  # the mutual best pixel of each patch
-    assert fine[2] > fine[0] and weighted[0] > weighted[2]
-    np.testing.assert_allclose([weighted[0] - fine[0], weighted[2] - fine[2]], [0.45, 0.05], atol=1e-6)
-
-
 def test_top_correspondences_limit_and_order():
     pix = np.array([0, 1, 2, 3, 1])
     pts = np.array([5, 6, 7, 8, 6])

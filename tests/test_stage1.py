@@ -36,6 +36,11 @@ def test_configs_load_and_roundtrip():
     )
     assert ctx.transformer.fine_context and not small.transformer.fine_context
     assert ctx.replace(name=small.name, transformer=small.transformer) == small
+    n20 = load_config(ROOT / "configs" / "cpu-small-n20.yaml")
+    assert (n20.point.num_stages, n20.point.widths, n20.transformer) == (3, (32, 64, 128), ctx.transformer)
+    for path in sorted((ROOT / "configs").glob("*.yaml")):  # every experiment's YAML loads and round-trips
+        c = load_config(path)
+        assert config_from_dict(config_to_dict(c)) == c, path.name
 
 
 def test_network_shapes_and_normalisation(cfg, sample):

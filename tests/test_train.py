@@ -87,7 +87,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert main([*bad, "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 2
     # --init-partial: the tensors of another shape keep their initialisation (test_init_weights_partial)
     assert main([*bad, "--init-partial", "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 0
-    assert main([*bad[:-2], "--init-partial", "--out", str(tmp_path / "x"), "--max-steps", "1"]) == 2  # no --init
+    no_init = [*bad[:-2], "--init-partial", "--out", str(tmp_path / "x"), "--max-steps", "1"]
+    assert main(no_init) == 2  # --init-partial without --init
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
     res = json.loads(out.read_text())

@@ -6,8 +6,14 @@ For every sequence of a split:
 
 - fragments: runs of ``frames_per_fragment`` (25) consecutive frames (consecutive *available* frames: TUM
   keyframe sets are used as they come; a trailing incomplete run is dropped) fused by voxel averaging
-  (2.5 cm) into one cloud in the camera frame of the run's first frame, saved as float32 (N,3)
-  ``BENCH/fragments/<scene>/<sequence>_<start>.npy``;
+  (2.5 cm) into one cloud, saved as float32 (N,3) ``BENCH/fragments/<scene>/<sequence>_<start>.npy`` in
+  the *storage frame* (``fragment_frame``): ``world`` (default, **ours**, PROTOCOL §1) = the sequence's world
+  frame shifted by a seeded random translation (norm 1-3 m, direction uniform; seeded by (seed, fragment
+  key)), so that no pair's ``T_camera_from_cloud`` is the identity (the fragment's first camera is also one
+  of the sampled images, and some datasets' world frame is their first camera); ``first-camera`` = the
+  run's first camera frame (the benchmarks before session 6: about 30 % of synthetic pairs had T = I, which
+  a model can score without matching anything). The summary reports the RR of the identity pose per split
+  (``identity_rr``, percent; ~0 for ``world``);
 - images: one frame every ``image_stride`` (= frames_per_fragment) frames from ``image_offset`` (0). An image
   may be one of a fragment's own frames (the peers' recipe does not exclude it);
 - pairs: every image x every fragment of the same scene and split (any sequence of that split), kept when the
@@ -58,6 +64,8 @@ RGBDV2_SCENES = {"train": "1-8", "val": "9-10", "test": "11-14"}
 PREFILTER_STRIDE = 8
 PREFILTER_MARGIN = 0.15
 HIST_EDGES = tuple(round(0.05 * i, 2) for i in range(21))
+FRAGMENT_FRAMES = ("world", "first-camera")
+OFFSET_RANGE = (1.0, 3.0)  # metres: norm of the random translation of the "world" storage frame
 
 
 # ----------------------------------------------------------------------------- pairs (the loader side)
@@ -284,6 +292,28 @@ def _fragment_rng(seed: int, key: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(key.encode())])
 
 
+def storage_from_fragment(
+    T_world_from_frag: np.ndarray, fragment_frame: str, rng: np.random.Generator
+) -> np.ndarray:
+    """T_store_from_frag (4,4): the rigid map from the fused fragment's first-camera frame to the frame its
+    points are stored in (see the module docstring). ``rng`` draws the random offset of ``world``."""
+    if fragment_frame == "first-camera":
+        return np.eye(4)
+    if fragment_frame != "world":
+        raise GripInputError("fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {fragment_frame!r}")
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction) + 1e-12
+    offset = geometry.make_pose(np.eye(3), direction * rng.uniform(*OFFSET_RANGE))
+    return offset @ np.asarray(T_world_from_frag, dtype=np.float64)
+
+
+def identity_registered(points: np.ndarray, T_camera_from_cloud: np.ndarray, threshold: float = 0.10) -> bool:
+    """Whether the identity pose would count as registered (PROTOCOL §3: RMSE < 10 cm over the points)."""
+    pts = np.asarray(points, dtype=np.float64)
+    moved = geometry.transform_points(np.asarray(T_camera_from_cloud, dtype=np.float64), pts)
+    return bool(np.sqrt(np.mean(np.sum((moved - pts) ** 2, axis=1))) < threshold)
+
+
 def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
 
@@ -328,6 +358,7 @@ def prepare_benchmark(
     voxel: float = fusion.DEFAULT_VOXEL,
     max_points: int | None = None,
     seed: int = 0,
+    fragment_frame: str = "world",
     K: np.ndarray | None = None,
     max_depth: float = datasets.DEFAULT_MAX_DEPTH,
     overlap_radius: float = fusion.OVERLAP_RADIUS,
@@ -352,6 +383,8 @@ def prepare_benchmark(
         raise GripInputError("min_overlap", f"must lie in [0, 1], got {thr}")
     if max_points is not None and max_points < 1:
         raise GripInputError("max_points", f"must be >= 1, got {max_points}")
+    if fragment_frame not in FRAGMENT_FRAMES:
+        raise GripInputError("fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {fragment_frame!r}")
     bench = Path(out)
     if (bench / "metadata").exists() or (bench / "summary.json").exists():
         if not overwrite:
@@ -402,6 +435,7 @@ def prepare_benchmark(
     bar = tqdm(total=n_fragments_total, desc="fragments", unit="frag", disable=not progress, file=sys.stderr)
     pairs: dict[str, list[dict[str, Any]]] = {s: [] for s in SPLITS}
     frag_count = {s: 0 for s in SPLITS}
+    identity_hits = {s: 0 for s in SPLITS}
     image_sets: dict[str, set[str]] = {s: set() for s in SPLITS}
     candidates = 0
     (bench / "metadata").mkdir(parents=True, exist_ok=True)
@@ -421,9 +455,12 @@ def prepare_benchmark(
                     notes.append(f"fragment {key} has no valid depth: skipped")
                     bar.update(1)
                     continue
+                rng = _fragment_rng(seed, key)
                 if max_points is not None and len(pts) > max_points:
-                    sel = np.sort(_fragment_rng(seed, key).choice(len(pts), size=max_points, replace=False))
-                    pts = pts[sel]
+                    pts = pts[np.sort(rng.choice(len(pts), size=max_points, replace=False))]
+                T_store_from_frag = storage_from_fragment(T_world_from_frag, fragment_frame, rng)
+                pts = geometry.transform_points(T_store_from_frag, pts).astype(np.float32)
+                T_world_from_frag = T_world_from_frag @ geometry.invert_pose(T_store_from_frag)
                 frag_rel = Path("fragments") / _safe(sc.name) / f"{_safe(seq.name)}_{start:06d}.npy"
                 (bench / frag_rel).parent.mkdir(parents=True, exist_ok=True)
                 np.save(bench / frag_rel, np.ascontiguousarray(pts, dtype=np.float32), allow_pickle=False)
@@ -470,6 +507,7 @@ def prepare_benchmark(
                             "depth_error": round(err, 5) if math.isfinite(err) else None,
                         }
                     )
+                    identity_hits[split] += identity_registered(pts, T_cam_from_frag)
                 bar.update(1)
     bar.close()
 
@@ -491,6 +529,7 @@ def prepare_benchmark(
             "voxel": voxel,
             "max_points": max_points,
             "seed": seed,
+            "fragment_frame": fragment_frame,
             "max_depth": max_depth,
             "overlap_radius": overlap_radius,
             "split_by": split_by,
@@ -516,6 +555,7 @@ def prepare_benchmark(
             "images": len(image_sets[split]),
             "sequences": seqs,
             "depth_error_median": float(np.median(errs)) if errs else None,
+            "identity_rr": round(100.0 * identity_hits[split] / len(rows), 2) if rows else None,
         }
         summary["overlap_histogram"][split] = _histogram([r["overlap"] for r in rows])
     (bench / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -530,12 +570,17 @@ def format_summary(summary: dict[str, Any], width: int = 40) -> str:
         f"checked in {summary['seconds']:.1f} s"
     ]
     lines += [f"  note: {n}" for n in summary.get("notes", [])]
-    lines.append(f"{'split':<6} {'scene':<28} {'pairs':>6} {'images':>7} {'fragments':>10} {'depth err':>10}")
+    lines.append(
+        f"{'split':<6} {'scene':<28} {'pairs':>6} {'images':>7} {'fragments':>10} {'depth err':>10} "
+        f"{'RR(I) %':>8}"
+    )
     for split in SPLITS:
         s = summary["splits"][split]
         err = "-" if s.get("depth_error_median") is None else f"{100 * s['depth_error_median']:.2f} cm"
+        rr_i = "-" if s.get("identity_rr") is None else f"{s['identity_rr']:.1f}"
         lines.append(
-            f"{split:<6} {'(all)':<28} {s['pairs']:>6d} {s['images']:>7d} {s['fragments']:>10d} {err:>10}"
+            f"{split:<6} {'(all)':<28} {s['pairs']:>6d} {s['images']:>7d} {s['fragments']:>10d} {err:>10} "
+            f"{rr_i:>8}"
         )
         for scene, n in s["scenes"].items():
             lines.append(f"{'':<6} {scene[:28]:<28} {n:>6d}")
@@ -606,7 +651,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-points", type=int, default=None, help="random subset of at most N points per fragment"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the --max-points subsets")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the --max-points subsets and the frame offsets"
+    )
+    p.add_argument(
+        "--fragment-frame",
+        choices=FRAGMENT_FRAMES,
+        default="world",
+        help="frame the fragments are stored in: world = the sequence's world frame moved by a seeded random "
+        "offset (no pair has T = identity); first-camera = the fragment's first camera (leaks the pose)",
+    )
     p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy overriding the dataset's intrinsics")
     p.add_argument(
         "--max-depth", type=float, default=datasets.DEFAULT_MAX_DEPTH, help="depth beyond is invalid"
@@ -632,6 +686,7 @@ def run(args: argparse.Namespace) -> int:
         voxel=args.voxel,
         max_points=args.max_points,
         seed=args.seed,
+        fragment_frame=args.fragment_frame,
         K=_parse_K(args.intrinsics),
         max_depth=args.max_depth,
         workers=args.workers,

@@ -225,9 +225,9 @@ def test_stored_overlap_is_the_protocol_overlap(synth_bench):
             assert p.overlap >= thr
 
 
-def test_fragment_frame_is_its_first_camera(synth_bench, synth_root):
-    bench, _ = synth_bench
-    p = next(
+def _fragment_start_pair(bench: Path) -> benchmark.Pair:
+    """The pair whose image is the first frame of its own fragment (T = I in a first-camera benchmark)."""
+    return next(
         q
         for q in benchmark.load_pairs(bench, "train")
         if q.extra["image_frame"] == "frame-000025"
@@ -235,12 +235,41 @@ def test_fragment_frame_is_its_first_camera(synth_bench, synth_root):
         and q.extra["sequence"] == "seq-01"
         and q.scene == "alpha"
     )
-    np.testing.assert_allclose(p.T_camera_from_cloud, np.eye(4), atol=1e-9)
+
+
+def test_fragments_are_stored_in_the_world_frame_with_a_random_offset(synth_bench, synth_root):
+    bench, summary = synth_bench
+    p = _fragment_start_pair(bench)
     assert p.extra["cloud_frames"] == ["frame-000025", "frame-000049"]
+    # the pose does not leak: not the identity, and the stored points are the world points shifted by 1-3 m
+    T_world_from_cam = io.read_pose(synth_root / "alpha" / "seq-01" / "frame-000025.pose.txt")
+    T_world_from_cloud = T_world_from_cam @ p.T_camera_from_cloud
+    np.testing.assert_allclose(T_world_from_cloud[:3, :3], np.eye(3), atol=1e-9)
+    assert 1.0 - 1e-9 <= np.linalg.norm(T_world_from_cloud[:3, 3]) <= 3.0 + 1e-9
+    assert summary["settings"]["fragment_frame"] == "world"
+    for split in benchmark.SPLITS:
+        assert summary["splits"][split]["identity_rr"] == 0.0
     # the copied image is the source image; depth re-encoded in mm equals the source depth
     src = synth_root / "alpha" / "seq-01"
     np.testing.assert_array_equal(p.read_image(), io.read_image(src / "frame-000025.color.png"))
     np.testing.assert_array_equal(p.read_depth(), io.read_depth(src / "frame-000025.depth.png"))
+
+
+def test_first_camera_frame_leaks_the_identity_and_the_summary_says_so(synth_root, synth_bench, tmp_path):
+    bench, _ = synth_bench
+    out = tmp_path / "fc"
+    summary = benchmark.prepare_benchmark(
+        "7scenes", synth_root, out, fragment_frame="first-camera", progress=False
+    )
+    np.testing.assert_allclose(_fragment_start_pair(out).T_camera_from_cloud, np.eye(4), atol=1e-9)
+    assert summary["splits"]["train"]["identity_rr"] > 0.0
+    # the same pairs and overlaps as the world-frame benchmark: only the frame differs
+    for split in benchmark.SPLITS:
+        a = [(q.image.name, q.cloud.name, q.overlap) for q in benchmark.load_pairs(bench, split)]
+        b = [(q.image.name, q.cloud.name, q.overlap) for q in benchmark.load_pairs(out, split)]
+        assert a == b
+    with pytest.raises(GripInputError, match="fragment_frame"):
+        benchmark.prepare_benchmark("7scenes", synth_root, tmp_path / "x", fragment_frame="camera")
 
 
 def test_prefilter_keeps_the_same_pairs(synth_root, synth_bench, tmp_path):
@@ -273,7 +302,20 @@ def test_min_overlap_and_max_points(synth_root, synth_bench, tmp_path):
     frag = np.load(tmp_path / "b" / "fragments" / "alpha" / "seq-01_000000.npy")
     full = np.load(bench / "fragments" / "alpha" / "seq-01_000000.npy")
     assert frag.shape == (300, 3)
-    assert (full[:, None, :] == frag[None, :, :]).all(-1).any(0).all()  # a subset of the full fragment
+    # a subset of the full fragment (the two seeds store it under other random offsets: compare both in the
+    # fragment's first-camera frame)
+    for name, kw in (("b-fc", {"max_points": 300, "seed": 3}), ("full-fc", {})):
+        benchmark.prepare_benchmark(
+            "7scenes",
+            synth_root / "alpha",
+            tmp_path / name,
+            fragment_frame="first-camera",
+            progress=False,
+            **kw,
+        )
+    frag = np.load(tmp_path / "b-fc" / "fragments" / "alpha" / "seq-01_000000.npy")
+    full = np.load(tmp_path / "full-fc" / "fragments" / "alpha" / "seq-01_000000.npy")
+    assert (full[:, None, :] == frag[None, :, :]).all(-1).any(0).all()
     benchmark.prepare_benchmark(
         "7scenes",
         synth_root / "alpha",
@@ -283,7 +325,11 @@ def test_min_overlap_and_max_points(synth_root, synth_bench, tmp_path):
         seed=3,
         progress=False,
     )
-    np.testing.assert_array_equal(np.load(tmp_path / "c" / "fragments" / "alpha" / "seq-01_000000.npy"), frag)
+    # deterministic for a seed (subset and offset)
+    np.testing.assert_array_equal(
+        np.load(tmp_path / "c" / "fragments" / "alpha" / "seq-01_000000.npy"),
+        np.load(tmp_path / "b" / "fragments" / "alpha" / "seq-01_000000.npy"),
+    )
 
 
 def test_cli_prints_summary_and_refuses_to_overwrite(synth_root, tmp_path, capsys):

@@ -1,7 +1,8 @@
 """Can the model fit a few fixed pairs? A sanity check that the whole path (targets, losses, matching, PnP)
 can learn, separate from how fast it generalises.
 
-Stage 1: Adam on ``--pairs`` train pairs (augmented as in training), then PIR / IR on the same pairs
+Stage 1: Adam on ``--pairs`` train pairs (augmented as in training; the config's encoder lr scale and
+pretrained encoder apply), then PIR (the peers' definition, and ours: overlap > 0) / IR on the same pairs
 without augmentation, and the fine level alone (model.match_check.fine_stats: fine IR on the ground-truth
 patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth,
 ``--pairs`` val pairs; IR / RR of stage 2 on the same pairs.
@@ -29,25 +30,36 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=120)
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--every", type=int, default=60)
+    p.add_argument("--seed", type=int, default=0, help="torch seed (initialisation)")
+    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
 
     from model.config import load_config
-    from model.data import PairDataset, compute_targets
+    from model.data import PairDataset, coarse_overlaps_of, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result, torch_inputs
     from model.match_check import fine_stats
-    from model.train import Stage1Training, calibrate, patch_inlier_ratio, target_tensors
+    from model.train import (
+        Stage1Training,
+        calibrate,
+        new_stage1,
+        patch_inlier_ratio,
+        stage1_param_groups,
+        target_tensors,
+    )
 
     cfg = load_config(args.config)
     if args.stage == 1:
         train_set = PairDataset(args.bench, "train", cfg, train=True)
         cfg = calibrate(cfg, train_set)
         train_set.cfg = cfg
-        from model.stage1 import Stage1Net
-
-        net = Stage1Net(cfg)
-        wrapper, params, split = Stage1Training(net), net.parameters(), "train"
+        net = new_stage1(cfg)  # with image.pretrained: the ImageNet encoder
+        tc = cfg.train
+        params = stage1_param_groups(net, tc.context_lr_scale, tc.encoder_lr_scale)
+        for g in params:
+            g["lr"] = args.lr * g.get("lr_scale", 1.0)
+        wrapper, split = Stage1Training(net), "train"
     else:
         from model.stage2 import GripNet, coarse_intrinsics
         from model.train_stage2 import Stage2Training, stage2_config
@@ -64,19 +76,21 @@ def main(argv: list[str] | None = None) -> int:
         s = eval_set[i]
         s.targets = compute_targets(s, cfg, np.random.default_rng(0))
         evals.append(s)
+    ov_min = {id(s): coarse_overlaps_of(s, cfg, reduce="min") for s in evals} if args.stage == 1 else {}
 
     def report(step: int) -> None:
         net.eval()
         if args.stage == 1:
-            pir, res, fine = [], [], []
+            pir, pir_any, res, fine = [], [], [], []
             for s in evals:
                 feats = features_numpy(net, s)
                 reg, ov = match_and_solve(feats, s, cfg), s.targets["overlaps"]
-                pir.append(patch_inlier_ratio(s, cfg, reg, ov))
+                pir.append(patch_inlier_ratio(s, cfg, reg, ov_min[id(s)], peers=True))
+                pir_any.append(patch_inlier_ratio(s, cfg, reg, ov))
                 res.append(pair_result(s, reg))
                 fine.append(fine_stats(feats[2], feats[3], s, cfg, ov))
-            pir = np.mean(pir)
-            extra = (f"PIR {100 * pir:.1f} %, fine IR on the ground-truth patch pairs "
+            extra = (f"PIR {100 * np.mean(pir):.1f} % (>0: {100 * np.mean(pir_any):.1f} %), "
+                     "fine IR on the ground-truth patch pairs "
                      f"{100 * np.nanmean([f['fine_ir'] for f in fine]):.1f} % "
                      f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip
         else:
@@ -85,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             res = [evaluate_sample_stage2(net, s, cfg, initial_pose=s.T_camera_from_cloud)[0] for s in evals]
             extra = "T0 = ground truth"
         ir = 100 * np.mean([r.inlier_ratio for r in res])
-        rr = 100 * np.mean([r.registered() for r in res])
-        print(f"step {step}: {extra} IR {ir:.2f} % RR {rr:.0f} % ({len(res)} pairs)", flush=True)
+        reg_n = sum(bool(r.registered()) for r in res)
+        print(f"step {step}: {extra} IR {ir:.2f} % registered {reg_n} of {len(res)}", flush=True)
         net.train()
 
     report(0)

@@ -238,3 +238,16 @@ def match(
     )
     pi, qi, sc = top_correspondences(pi, qi, sc, config.max_correspondences)
     return Correspondences(pi, qi, sc, ci, cp, cs)
+
+
+def coarse_correspondences(
+    m: Correspondences, patch_pixels: np.ndarray, nodes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The coarse matches as 2D-3D pairs for a coarse pose: (pixels (P, 2) = the matched patches' centres
+    ``patch_pixels[coarse_img]``, points (P, 3) = the matched nodes, scores (P,) = their coarse similarity).
+    ``patch_pixels`` (M, 2): patch centres in the pixel frame the pose is solved in."""
+    return (
+        np.asarray(patch_pixels, np.float64)[m.coarse_img],
+        np.asarray(nodes, np.float64)[m.coarse_pcd],
+        np.asarray(m.coarse_scores, np.float64),
+    )

@@ -133,21 +133,37 @@ def prepare_sample(
     return sample
 
 
+def reference_scale(reference_width: float | None, image_width: int) -> float:
+    """Factor from thresholds stated at ``reference_width`` pixels wide to the original image (1 for None)."""
+    return 1.0 if reference_width is None else image_width / float(reference_width)
+
+
 def _fine_grid(sample: Sample, cfg: ModelConfig) -> tuple[np.ndarray, int]:
     """(K_f (3, 3) fine-grid intrinsics, fine cells per coarse cell side) of a sample."""
     ic = cfg.image
     return geometry.scale_intrinsics(sample.K_input, ic.fine_stride), ic.coarse_stride // ic.fine_stride
 
 
-def coarse_overlaps_of(sample: Sample, cfg: ModelConfig, owner: np.ndarray | None = None) -> np.ndarray:
-    """Ground-truth patch / node overlaps (M, N_c) of a sample (model.targets.coarse_overlaps); ``owner``
-    (N_0,): each level-0 point's nearest node, computed when not given."""
+def coarse_overlaps_of(
+    sample: Sample, cfg: ModelConfig, owner: np.ndarray | None = None, reduce: str = "max"
+) -> np.ndarray:
+    """Ground-truth patch / node overlaps (M, N_c) of a sample (model.targets.coarse_overlaps, ``reduce``
+    "max" for the loss, "min" for the peers' PIR); ``owner`` (N_0,): each level-0 point's nearest node,
+    computed when not given."""
     K_f, ratio = _fine_grid(sample, cfg)
     pts_f, nodes = sample.pyramid.points[0], sample.pyramid.points[-1]
     if owner is None:
         owner = tg.nearest_owner(pts_f, nodes)
     return tg.coarse_overlaps(
-        sample.depth_f, K_f, pts_f, owner, len(nodes), sample.T_camera_from_cloud, ratio, cfg.loss.gt_radius
+        sample.depth_f,
+        K_f,
+        pts_f,
+        owner,
+        len(nodes),
+        sample.T_camera_from_cloud,
+        ratio,
+        cfg.loss.gt_radius,
+        reduce,
     )
 
 
@@ -155,8 +171,10 @@ def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) 
     """Coarse overlaps and fine candidates (model.targets) of a sample."""
     ic, lc = cfg.image, cfg.loss
     K_f, ratio = _fine_grid(sample, cfg)
-    # pixel thresholds are given in original-image pixels; the fine grid is coarser by this factor
-    px = ic.input_width / sample.depth.shape[1] / ic.fine_stride
+    # pixel thresholds are given in original-image pixels (or at loss.reference_width); the fine grid is
+    # coarser by this factor
+    w_o = sample.depth.shape[1]
+    px = ic.input_width / w_o / ic.fine_stride * reference_scale(lc.reference_width, w_o)
     pts_f, nodes = sample.pyramid.points[0], sample.pyramid.points[-1]
     owner = tg.nearest_owner(pts_f, nodes)
     gt_pix, gt_pt = tg.fine_gt(

@@ -15,9 +15,9 @@ from safetensors.torch import load_file
 
 from grip import metrics
 from grip.errors import GripInputError
-from grip.matching import Correspondences, grid_pixels, match
+from grip.matching import Correspondences, coarse_correspondences, grid_pixels, match
 from model.config import ModelConfig, config_from_dict
-from model.data import Sample
+from model.data import Sample, reference_scale
 from model.stage1 import Stage1Net
 
 
@@ -49,10 +49,33 @@ def fine_pixels_original(sample: Sample, cfg: ModelConfig) -> np.ndarray:
     """Original-image (u, v) of every fine-grid cell centre: (H_f*W_f, 2)."""
     ic = cfg.image
     h_f, w_f = ic.fine_hw
-    c = grid_pixels(h_f, w_f, ic.fine_stride)
+    return original_pixels(grid_pixels(h_f, w_f, ic.fine_stride), sample, cfg)
+
+
+def coarse_prior(m: Correspondences, sample: Sample, cfg: ModelConfig, threshold: float) -> np.ndarray | None:
+    """Ours (pnp.coarse_prior): a coarse pose from the matched (patch centre, node) pairs, solved by
+    score_ransac with a threshold of one patch (the coarse stride in original-image pixels), or None. The
+    fine RANSAC scores it as its first hypothesis, so registration follows the coarse level when the fine
+    matches are too noisy to sample a pose from."""
+    ic = cfg.image
+    h_c, w_c = ic.coarse_hw
+    patch_px = original_pixels(grid_pixels(h_c, w_c, ic.coarse_stride), sample, cfg)
+    pix, pts, sc = coarse_correspondences(m, patch_px, sample.pyramid.points[-1])
+    patch = ic.coarse_stride * sample.depth.shape[1] / ic.input_width
+    T, _, _ = solve_pose(pts, pix, sample.K, sc, cfg, "score_ransac", threshold=max(threshold, patch))
+    return T
+
+
+def original_pixels(uv_input: np.ndarray, sample: Sample, cfg: ModelConfig) -> np.ndarray:
+    """Model-input pixel coordinates (N, 2) -> original-image pixels (pixel-centre aligned)."""
+    ic = cfg.image
     h_o, w_o = sample.depth.shape
     return np.stack(
-        [(c[:, 0] + 0.5) * w_o / ic.input_width - 0.5, (c[:, 1] + 0.5) * h_o / ic.input_height - 0.5], 1
+        [
+            (uv_input[:, 0] + 0.5) * w_o / ic.input_width - 0.5,
+            (uv_input[:, 1] + 0.5) * h_o / ic.input_height - 0.5,
+        ],
+        1,
     )
 
 
@@ -64,9 +87,13 @@ def solve_pose(
     cfg: ModelConfig,
     method: str | None,
     prior: np.ndarray | None = None,
+    *,
+    threshold: float | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray, str | None]:
     """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed).
-    ``prior`` (4, 4): a pose score_ransac scores as its first hypothesis (ignored by the other methods)."""
+    ``prior`` (4, 4): a pose score_ransac scores as its first hypothesis (ignored by the other methods);
+    ``threshold``: the reprojection threshold in original-image pixels (default: pnp.reprojection_error,
+    scaled from pnp.reference_width by the caller)."""
     none = np.zeros(len(points), bool)
     if len(points) < metrics.MIN_CORRESPONDENCES:
         return None, none, f"too few correspondences ({len(points)} < {metrics.MIN_CORRESPONDENCES})"
@@ -77,7 +104,7 @@ def solve_pose(
     res = solve_pnp(
         points.astype(np.float64), pixels.astype(np.float64), K, scores.astype(np.float64), method=method,
         max_iterations=None if method == "opencv" else cfg.pnp.max_iterations,  # opencv: the peers' 50,000
-        reprojection_error=cfg.pnp.reprojection_error, seed=0, **extra,
+        reprojection_error=cfg.pnp.reprojection_error if threshold is None else threshold, seed=0, **extra,
     )  # fmt: skip
     if not res.success:
         return None, none, res.reason or "PnP found no pose"
@@ -118,7 +145,12 @@ def match_and_solve(
     pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
     points = sample.pyramid.points[0][m.point_index].astype(np.float64)
     t = time.perf_counter()
-    T, inliers, reason = solve_pose(points, pixels, sample.K, m.scores, cfg, method, prior)
+    threshold = cfg.pnp.reprojection_error * reference_scale(cfg.pnp.reference_width, sample.depth.shape[1])
+    if prior is None and cfg.pnp.coarse_prior and (method or cfg.pnp.method) in ("score_ransac", "ransac"):
+        prior = coarse_prior(m, sample, cfg, threshold)
+    T, inliers, reason = solve_pose(
+        points, pixels, sample.K, m.scores, cfg, method, prior, threshold=threshold
+    )
     pose_ms = 1000.0 * (time.perf_counter() - t)
     return Registration(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason, pose_ms)
 

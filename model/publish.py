@@ -4,7 +4,8 @@
         [--eval NAME=EVAL.json ...] [--matching KEY=VALUE ...]
 
 writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resolved config, stage, step,
-epoch, val metrics, dtype, sha256 of the weights, and what it was trained on / with, plus the mean and
+epoch, val metrics, dtype, sha256 of the weights, the pretrained encoder's source and licence when the config
+starts from one, and what it was trained on / with, plus the mean and
 per-scene numbers of the given ``grip eval`` JSONs). ``--matching`` replaces matching settings of the
 card's config (values chosen on val, e.g. by benchmarks/matching_sweep.py; listed under
 ``matching_changed``). ``model.inference.load_checkpoint`` reads it back (float16 weights are cast to
@@ -49,6 +50,10 @@ def publish(
     if matching:
         keep["config"] = config
         keep["matching_changed"] = {k: [card["config"]["matching"].get(k), v] for k, v in matching.items()}
+    if keep.get("config", {}).get("image", {}).get("pretrained"):
+        from model.efficientnet import SOURCE
+
+        keep["pretrained_encoder"] = SOURCE  # source, version and licence of the initial encoder weights
     for key, value in (("note", note), ("data", data), ("command", command)):
         if value:
             keep[key] = value

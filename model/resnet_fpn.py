@@ -36,7 +36,54 @@ class BasicBlock(nn.Module):
         return F.leaky_relu(y + self.shortcut(x), 0.2)
 
 
-class ResNetFPN(nn.Module):
+class FPNTopDown(nn.Module):
+    """The FPN top-down path shared by the image backbones: from the coarse map (widths[-1]) back to
+    ``fine_stride`` (upsample x2, 1x1 to the level width, add the lateral map, 3x3 conv + GN + LeakyReLU),
+    then a 1x1 head to ``fine_dim``. Subclasses build their encoder, then call :meth:`build_top_down`, and
+    define ``encode(image) -> [(1, widths[l], H/s_l, W/s_l)]``."""
+
+    def __init__(self, strides: tuple[int, ...], widths: tuple[int, ...], fine_stride: int, fine_dim: int):
+        super().__init__()
+        if len(strides) != len(widths):
+            raise ValueError("image strides and widths must have the same length")
+        for a, b in zip(strides[:-1], strides[1:]):
+            if b != 2 * a:
+                raise ValueError(f"image strides must double per level, got {strides}")
+        if fine_stride not in strides:
+            raise ValueError(f"fine_stride {fine_stride} is not one of the strides {strides}")
+        self.strides = tuple(strides)
+        self.fine_level = self.strides.index(fine_stride)
+
+    def build_top_down(self, widths: tuple[int, ...], fine_dim: int) -> None:
+        """Create the top-down layers (called last by subclasses, so the encoder's parameters come first)."""
+        self.reduces = nn.ModuleList()
+        self.smooths = nn.ModuleList()
+        for i in range(len(widths) - 2, self.fine_level - 1, -1):
+            self.reduces.append(nn.Conv2d(widths[i + 1], widths[i], 1, bias=False))
+            self.smooths.append(
+                nn.Sequential(
+                    nn.Conv2d(widths[i], widths[i], 3, 1, 1, bias=False), _gn(widths[i]), nn.LeakyReLU(0.2)
+                )
+            )
+        self.fine_head = nn.Conv2d(widths[self.fine_level], fine_dim, 1)
+
+    def encode(self, image: Tensor) -> list[Tensor]:
+        raise NotImplementedError
+
+    def decode(self, feats: list[Tensor]) -> Tensor:
+        """FPN top-down path from the coarse map to the fine stride -> (1, fine_dim, H/s_f, W/s_f)."""
+        y = feats[-1]
+        for k, i in enumerate(range(len(feats) - 2, self.fine_level - 1, -1)):
+            y = F.interpolate(y, scale_factor=2.0, mode="bilinear", align_corners=False)
+            y = self.smooths[k](self.reduces[k](y) + feats[i])
+        return self.fine_head(y)
+
+    def forward(self, image: Tensor) -> tuple[Tensor, Tensor]:
+        feats = self.encode(image)
+        return feats[-1], self.decode(feats)
+
+
+class ResNetFPN(FPNTopDown):
     def __init__(
         self,
         in_channels: int,
@@ -46,16 +93,9 @@ class ResNetFPN(nn.Module):
         fine_stride: int,
         fine_dim: int,
     ):
-        super().__init__()
-        if len(strides) != len(widths) or len(blocks) != len(widths):
+        if len(blocks) != len(widths):
             raise ValueError("image strides, widths and blocks must have the same length")
-        for a, b in zip(strides[:-1], strides[1:]):
-            if b != 2 * a:
-                raise ValueError(f"image strides must double per level, got {strides}")
-        if fine_stride not in strides:
-            raise ValueError(f"fine_stride {fine_stride} is not one of the strides {strides}")
-        self.strides = tuple(strides)
-        self.fine_level = self.strides.index(fine_stride)
+        super().__init__(strides, widths, fine_stride, fine_dim)
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, widths[0], 7, strides[0], 3, bias=False), _gn(widths[0]), nn.LeakyReLU(0.2)
         )
@@ -69,16 +109,7 @@ class ResNetFPN(nn.Module):
                 layers.append(BasicBlock(prev, width, 2 if (i > 0 and j == 0) else 1))
                 prev = width
             self.levels.append(nn.Sequential(*layers))
-        self.reduces = nn.ModuleList()
-        self.smooths = nn.ModuleList()
-        for i in range(len(widths) - 2, self.fine_level - 1, -1):
-            self.reduces.append(nn.Conv2d(widths[i + 1], widths[i], 1, bias=False))
-            self.smooths.append(
-                nn.Sequential(
-                    nn.Conv2d(widths[i], widths[i], 3, 1, 1, bias=False), _gn(widths[i]), nn.LeakyReLU(0.2)
-                )
-            )
-        self.fine_head = nn.Conv2d(widths[self.fine_level], fine_dim, 1)
+        self.build_top_down(widths, fine_dim)
 
     def encode(self, image: Tensor) -> list[Tensor]:
         """ResNet maps of every level: [(1, widths[l], H/strides[l], W/strides[l])]."""
@@ -88,15 +119,3 @@ class ResNetFPN(nn.Module):
             x = level(x)
             feats.append(x)
         return feats
-
-    def decode(self, feats: list[Tensor]) -> Tensor:
-        """FPN top-down path from the coarse map to the fine stride -> (1, fine_dim, H/s_f, W/s_f)."""
-        y = feats[-1]
-        for k, i in enumerate(range(len(feats) - 2, self.fine_level - 1, -1)):
-            y = F.interpolate(y, scale_factor=2.0, mode="bilinear", align_corners=False)
-            y = self.smooths[k](self.reduces[k](y) + feats[i])
-        return self.fine_head(y)
-
-    def forward(self, image: Tensor) -> tuple[Tensor, Tensor]:
-        feats = self.encode(image)
-        return feats[-1], self.decode(feats)

@@ -1,4 +1,5 @@
-"""The stage-1 network (2D3D-MATR style): ResNet-FPN + KPConv-FPN + coarse transformer.
+"""The stage-1 network (2D3D-MATR style): image FPN (ResNet or pretrained EfficientNet-Lite0) + KPConv-FPN +
+coarse transformer.
 
 ``Stage1Net.forward`` is tensor-in / tensor-out with static ranks (exportable):
 
@@ -18,7 +19,9 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from model import efficientnet
 from model.config import ModelConfig
+from model.efficientnet import EfficientNetFPN
 from model.kpconv import KPConvFPN
 from model.resnet_fpn import ResNetFPN
 from model.transformer import CoarseTransformer, FourierEmbedding, grid_coordinates
@@ -50,9 +53,14 @@ class Stage1Net(nn.Module):
         ic, pc, tc = config.image, config.point, config.transformer
         self.config = config
         self.grayscale = ic.grayscale
-        self.image_backbone = ResNetFPN(
-            1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
-        )
+        self.encoder = ic.encoder
+        self.image_backbone: ResNetFPN | EfficientNetFPN
+        if ic.encoder == "efficientnet_lite0":
+            self.image_backbone = EfficientNetFPN(ic.strides, ic.widths, ic.fine_stride, ic.fine_dim)
+        else:
+            self.image_backbone = ResNetFPN(
+                1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
+            )
         self.point_backbone = KPConvFPN(
             pc.widths, pc.fine_dim, pc.base_voxel, pc.radius_factor, pc.sigma_factor, pc.kernel_size
         )
@@ -80,7 +88,10 @@ class Stage1Net(nn.Module):
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
     def normalize_image(self, image: Tensor) -> Tensor:
-        """(1, 3, H, W) in [0, 1] -> network input (mean-subtracted grayscale or standardised RGB)."""
+        """(1, 3, H, W) in [0, 1] -> network input (mean-subtracted grayscale, standardised RGB, or the
+        EfficientNet scaling)."""
+        if self.encoder == "efficientnet_lite0":
+            return efficientnet.normalize(image)
         if self.grayscale:
             gray = (image * torch.tensor([0.299, 0.587, 0.114], device=image.device).view(1, 3, 1, 1)).sum(
                 1, True

@@ -58,12 +58,17 @@ def coarse_overlaps(
     T_camera_from_cloud: np.ndarray,
     ratio: int,
     radius: float,
+    reduce: str = "max",
 ) -> np.ndarray:
-    """(M, N_c) float32 patch/node overlaps, M = (H_f/ratio) * (W_f/ratio); the larger of
+    """(M, N_c) float32 patch/node overlaps, M = (H_f/ratio) * (W_f/ratio); the larger (``reduce="max"``,
+    the loss targets, ours) or the smaller (``"min"``, the peers' PIR: a coarse match is an inlier when
+    min > 0.3) of
     - image side: the fraction of patch i's fine pixels whose back-projected point has its nearest
       level-0 point (within ``radius``) in node j;
     - point side: the fraction of node j's points that project into patch i onto a pixel whose
       back-projected point lies within ``radius``."""
+    if reduce not in ("max", "min"):
+        raise ValueError(f"reduce must be 'max' or 'min', got {reduce!r}")
     h_f, w_f = depth_f.shape
     h_c, w_c = h_f // ratio, w_f // ratio
     m = h_c * w_c
@@ -100,7 +105,7 @@ def coarse_overlaps(
     pcd_side = np.bincount(patch_p * num_nodes + owner[idx], minlength=out.size).astype(np.float32)
     owned = np.maximum(np.bincount(owner, minlength=num_nodes), 1).astype(np.float32)
     pcd_side = pcd_side.reshape(out.shape) / owned[None, :]
-    return np.maximum(img_side, pcd_side)
+    return (np.maximum if reduce == "max" else np.minimum)(img_side, pcd_side)
 
 
 def _window_pixels(pixel: np.ndarray, w_f: int, h_f: int, ratio: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,5 @@
-"""Stage-1 trainer: Adam, lr x decay per epoch, gradient clipping, safetensors + JSON checkpoints,
-``--resume``, CSV (and TensorBoard when installed) logs, per-epoch validation (IR / FMR / RR via
+"""Stage-1 trainer: Adam, lr per epoch or per step (:func:`lr_at`), gradient clipping, safetensors + JSON
+checkpoints, ``--resume``, CSV (and TensorBoard when installed) logs, per-epoch validation (IR / FMR / RR via
 grip.metrics), best checkpoint chosen on the val split only. DDP with ``torchrun`` (gloo) works: each
 rank trains on its shard of the pairs, rank 0 validates and writes. The loop itself
 (:func:`run_training`) is the stage-2 trainer's too (model.train_stage2): each stage passes a
@@ -32,7 +32,7 @@ from grip import metrics
 from grip.errors import GripInputError
 from grip.pyramid import calibrate_neighbor_limits
 from model import losses
-from model.config import ModelConfig, config_from_dict, config_to_dict
+from model.config import ModelConfig, TrainConfig, config_from_dict, config_to_dict
 from model.data import PairDataset, Sample, coarse_overlaps_of, load_pair_arrays, subset
 from model.inference import Registration, pair_result, register_sample, torch_inputs
 from model.stage1 import Stage1Net, count_parameters
@@ -167,32 +167,40 @@ def validate(
     """IR / FMR / RR ... of ``limit`` pairs evenly spread over ``dataset`` (grip.metrics.aggregate)."""
     net.eval()
     indices = spread_indices(len(dataset), limit)
-    results, pir, hub = [], [], []
+    results, pir, pir_any, hub = [], [], [], []
     with torch.no_grad():
         for i in indices:
             sample = dataset[int(i)]
             reg = register_sample(net, sample, cfg, method=method)
             results.append(pair_result(sample, reg))
-            pir.append(patch_inlier_ratio(sample, cfg, reg))
+            pir.append(patch_inlier_ratio(sample, cfg, reg, peers=True))
+            pir_any.append(patch_inlier_ratio(sample, cfg, reg))
             hub.append(hub_share(reg))
     net.train()
     out = metrics.aggregate(results, config={"name": cfg.name})
     out["mean"]["PIR"] = 100.0 * float(np.mean(pir)) if pir else 0.0
+    out["mean"]["PIR_any"] = 100.0 * float(np.mean(pir_any)) if pir_any else 0.0
     out["mean"]["HUB"] = 100.0 * float(np.mean(hub)) if hub else 0.0
     return out
 
 
+PEER_PIR_OVERLAP = 0.3
+
+
 def patch_inlier_ratio(
-    sample: Sample, cfg: ModelConfig, reg: Registration, overlaps: np.ndarray | None = None
-) -> float:
-    """Fraction of the coarse (patch, node) matches with ground-truth overlap > 0 (the peers' PIR);
-    ``overlaps`` (M, N_c): the sample's, computed when not given."""
+    sample: Sample, cfg: ModelConfig, reg: Registration, overlaps: np.ndarray | None = None, *,
+    peers: bool = False,
+) -> float:  # fmt: skip
+    """Fraction of the coarse (patch, node) matches that are right: ``peers`` = the peers' PIR (min of the
+    image-side and point-side overlaps > 0.3), else ours (the larger overlap > 0, "PIR_any"). ``overlaps``
+    (M, N_c): the sample's overlaps of that kind (min / max reduced), computed when not given."""
     m = reg.matches
     if len(m.coarse_img) == 0:
         return 0.0
     if overlaps is None:
-        overlaps = coarse_overlaps_of(sample, cfg)
-    return float((overlaps[m.coarse_img, m.coarse_pcd] > 0).mean())
+        overlaps = coarse_overlaps_of(sample, cfg, reduce="min" if peers else "max")
+    ov = overlaps[m.coarse_img, m.coarse_pcd]
+    return float((ov > PEER_PIR_OVERLAP).mean() if peers else (ov > 0).mean())
 
 
 def hub_share(reg: Registration) -> float:
@@ -210,6 +218,20 @@ def _better(new: dict[str, Any], old: dict[str, Any] | None) -> bool:
 
 
 # ----------------------------------------------------------------------------- the loop both stages run
+def lr_at(tc: TrainConfig, step: int, epoch: int, total_steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (0-based) in epoch ``epoch`` of a run planned for
+    ``total_steps`` steps (train.schedule: "exponential" = lr x lr_decay^epoch; "cosine" = linear warm-up
+    over warmup_steps, then a half cosine to lr x min_lr_ratio at total_steps, held there after)."""
+    if tc.schedule == "exponential":
+        return tc.lr * tc.lr_decay**epoch
+    if step < tc.warmup_steps:
+        return tc.lr * (step + 1) / tc.warmup_steps
+    span = max(1, total_steps - tc.warmup_steps)
+    t = min(1.0, (step - tc.warmup_steps) / span)
+    floor = tc.lr * tc.min_lr_ratio
+    return floor + 0.5 * (tc.lr - floor) * (1.0 + np.cos(np.pi * t))
+
+
 @dataclass
 class TrainState:
     """Where a run stands (the ``last`` card's fields): optimiser steps, the epoch, the steps done in it and
@@ -340,7 +362,7 @@ def run_training(
     resume: bool, max_steps: int | None, quiet: bool, dist_info: DistInfo | None = None,
     tensorboard: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
-    """The epochs of a run from ``state`` (updated in place): lr = train.lr x lr_decay^epoch, the seeded
+    """The epochs of a run from ``state`` (updated in place): lr from :func:`lr_at`, the seeded
     order of :func:`epoch_order`, ``stage.step``, backward, gradient clipping and Adam step; ``log.csv`` every
     train.log_every steps; ``last`` every train.save_every steps; stops at ``max_steps`` / train.max_hours.
     After each epoch (or the stop): validation (``val.jsonl``, ``best`` when ``stage.better``) and ``last``.
@@ -365,10 +387,16 @@ def run_training(
              "metrics": val, "time": time.time()}  # fmt: skip
         save_checkpoint(out / f"{kind}.safetensors", stage.net, cfg, c, optimizer if kind == "last" else None)
 
-    while s.epoch < tc.epochs and not stop:
-        lr = tc.lr * tc.lr_decay**s.epoch
+    total_steps = tc.epochs * steps_per_epoch
+
+    def set_lr() -> float:
+        lr = lr_at(tc, s.step, s.epoch, total_steps)
         for g in optimizer.param_groups:
             g["lr"] = lr * g.get("lr_scale", 1.0)
+        return lr
+
+    while s.epoch < tc.epochs and not stop:
+        lr = set_lr()
         train_set.set_epoch(s.epoch)
         order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
         loader = torch.utils.data.DataLoader(
@@ -381,6 +409,8 @@ def run_training(
         for index, sample in zip(order.tolist(), loader):
             data_s = time.time() - t_data
             t0 = time.time()
+            if tc.schedule != "exponential":
+                lr = set_lr()
             out_losses, fields = stage.step(sample, int(index), s.epoch)
             optimizer.zero_grad(set_to_none=True)
             out_losses["loss"].backward()
@@ -453,16 +483,37 @@ def run_training(
 
 
 # ----------------------------------------------------------------------------- the stage-1 trainer
-def stage1_param_groups(net: Stage1Net, context_lr_scale: float) -> list[dict[str, Any]]:
-    """Adam parameter groups: everything at the run's lr, the fine-context layers (when the config has them)
-    in a second group at ``context_lr_scale`` times it (``lr_scale``, applied every epoch by the loop)."""
-    ctx, rest = [], []
+def stage1_param_groups(
+    net: Stage1Net, context_lr_scale: float, encoder_lr_scale: float = 1.0
+) -> list[dict[str, Any]]:
+    """Adam parameter groups: everything at the run's lr; the fine-context layers (when the config has them)
+    at ``context_lr_scale`` times it and a pretrained EfficientNet encoder (``image_backbone.encoder``) at
+    ``encoder_lr_scale`` times it (``lr_scale``, applied by the loop whenever it sets the lr)."""
+    ctx, enc, rest = [], [], []
     for name, p in net.named_parameters():
-        (ctx if name.split(".")[0] in net.CONTEXT_LAYERS else rest).append(p)
+        if name.split(".")[0] in net.CONTEXT_LAYERS:
+            ctx.append(p)
+        elif name.startswith("image_backbone.encoder."):
+            enc.append(p)
+        else:
+            rest.append(p)
     groups: list[dict[str, Any]] = [{"params": rest}]
     if ctx:
         groups.append({"params": ctx, "lr_scale": float(context_lr_scale)})
+    if enc:
+        groups.append({"params": enc, "lr_scale": float(encoder_lr_scale)})
     return groups
+
+
+def new_stage1(cfg: ModelConfig) -> Stage1Net:
+    """A freshly initialised stage-1 network; with ``image.pretrained`` its encoder starts from the ImageNet
+    weights of the wheel (model.efficientnet)."""
+    net = Stage1Net(cfg)
+    if cfg.image.pretrained:
+        from model import efficientnet
+
+        efficientnet.load_pretrained(net.image_backbone.encoder)
+    return net
 
 
 def init_weights(
@@ -506,7 +557,7 @@ def train_stage1(
     tc = cfg.train
     train_set.cfg = cfg
     val_set = load_val_set(bench, cfg)
-    net = Stage1Net(cfg)
+    net = Stage1Net(cfg) if resume or init else new_stage1(cfg)
     if init and not resume:
         from model.inference import load_checkpoint
 
@@ -520,7 +571,7 @@ def train_stage1(
                 f"{missing[:4]}{extra}"
             )
     wrapper: nn.Module = Stage1Training(net)
-    optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale), lr=tc.lr,
+    optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale, tc.encoder_lr_scale), lr=tc.lr,
                                  weight_decay=tc.weight_decay)  # fmt: skip
     state = restore_state(last, net, optimizer) if resume else TrainState()
     if dist_info.world > 1:
@@ -538,7 +589,8 @@ def train_stage1(
 
     def validation() -> ValReport:
         val = validate(net, cfg, val_set, tc.val_pairs)["mean"]
-        text = (f"PIR {val['PIR']:.1f} (hub {val['HUB']:.0f}) IR {val['IR']:.1f} FMR {val['FMR']:.1f} "
+        text = (f"PIR {val['PIR']:.1f} (>0: {val['PIR_any']:.1f}, hub {val['HUB']:.0f}) IR {val['IR']:.1f} "
+                f"FMR {val['FMR']:.1f} "
                 f"RR {val['RR']:.1f}")  # fmt: skip
         return ValReport(val, text)
 

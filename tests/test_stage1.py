@@ -1,5 +1,6 @@
 """Stage-1 network parts, targets, losses, data preparation (tiny config, hand-made data)."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -301,3 +302,47 @@ def test_coarse_stats_hub_and_rank_on_hand_made_features():
     img[:, 0] = 1.0
     collapsed = coarse_stats(img / np.linalg.norm(img, axis=1, keepdims=True), hub_nodes, overlaps, *masks)
     assert collapsed["hub"] == 1.0 and collapsed["rank"] > 0.0
+
+
+def test_coarse_prior_from_right_coarse_matches_is_near_the_truth(cfg, sample):
+    from grip.matching import Correspondences, coarse_correspondences
+    from model.data import coarse_overlaps_of
+    from model.inference import coarse_prior, original_pixels
+
+    ov = coarse_overlaps_of(sample, cfg)
+    img = np.nonzero(ov.max(axis=1) > 0.3)[0]
+    pcd = ov[img].argmax(axis=1)
+    assert len(img) >= 8
+    empty = np.zeros(0, np.int64)
+    m = Correspondences(empty, empty, np.zeros(0, np.float32), img, pcd, np.ones(len(img), np.float32))
+    # the pairs are (patch centre in original pixels, node)
+    h_c, w_c = cfg.image.coarse_hw
+    centres = original_pixels(grid_pixels(h_c, w_c, cfg.image.coarse_stride), sample, cfg)
+    pix, pts, sc = coarse_correspondences(m, centres, sample.pyramid.points[-1])
+    np.testing.assert_allclose(pix, centres[img])
+    np.testing.assert_allclose(pts, sample.pyramid.points[-1][pcd])
+    T = coarse_prior(m, sample, cfg, threshold=8.0)
+    assert T is not None
+    rmse = metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T)
+    assert rmse < 0.25  # a coarse pose: within about a node size of the truth
+    wrong = Correspondences(empty, empty, np.zeros(0, np.float32), img, np.roll(pcd, len(pcd) // 2), sc)
+    T_wrong = coarse_prior(wrong, sample, cfg, threshold=8.0)
+    assert (
+        T_wrong is None
+        or metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T_wrong) > rmse
+    )
+
+
+def test_training_and_evaluation_voxelise_then_cap_the_same_way(cfg):
+    from model.data import prepare_sample
+    from model.toydata import toy_pair
+
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
+    pc = dataclasses.replace(cfg.point, train_points=None, max_points=len(cloud) // 8)
+    c = cfg.replace(point=pc, train=dataclasses.replace(cfg.train, augment=False))
+    rng = np.random.default_rng(0)
+    tr = prepare_sample(rgb, depth, cloud, K, T, c, train=True, rng=rng, with_targets=False)
+    ev = prepare_sample(rgb, depth, cloud, K, T, c, train=False, rng=rng)
+    for a, b in zip(tr.pyramid.points, ev.pyramid.points):
+        np.testing.assert_array_equal(a, b)
+    assert len(tr.pyramid.points[0]) <= pc.max_points

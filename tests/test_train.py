@@ -206,3 +206,22 @@ def test_init_weights_partial():
     backbone = [k for k in kept if k.startswith("image_backbone.")]
     assert backbone and all(torch.equal(own[k], src[k]) for k in backbone)
     assert set(kept) | set(skipped) == set(src)
+
+
+def test_lr_schedules():
+    from model.config import TrainConfig
+    from model.train import lr_at
+
+    exp = TrainConfig(lr=1e-4, lr_decay=0.5)
+    assert lr_at(exp, 123, 2, 1000) == pytest.approx(2.5e-5)
+    cos = TrainConfig(lr=1e-4, schedule="cosine", warmup_steps=10, min_lr_ratio=0.1)
+    assert lr_at(cos, 0, 0, 110) == pytest.approx(1e-5)  # warm-up: linear from lr / warmup_steps
+    assert lr_at(cos, 9, 0, 110) == pytest.approx(1e-4)
+    assert lr_at(cos, 10, 0, 110) == pytest.approx(1e-4)  # the cosine starts at lr ...
+    assert lr_at(cos, 60, 3, 110) == pytest.approx(0.5 * (1e-4 + 1e-5))  # ... is halfway at mid-run ...
+    assert lr_at(cos, 110, 9, 110) == pytest.approx(1e-5)  # ... ends at the floor and stays there
+    assert lr_at(cos, 500, 40, 110) == pytest.approx(1e-5)
+    # the last third of a run still learns: above 2.5x the floor at two thirds of the way
+    assert lr_at(cos, 76, 5, 110) > 2.5e-5
+    with pytest.raises(GripInputError, match="schedule"):
+        TrainConfig(schedule="linear")

@@ -1,6 +1,8 @@
 """Benchmark pairs -> network inputs and training targets (NumPy; converted to tensors by the trainer).
 
-One sample = one (image, fragment) pair of ``BENCH/metadata/<split>.jsonl`` (grip.benchmark):
+One sample = one (image, fragment) pair of ``BENCH/metadata/<split>.jsonl`` (grip.benchmark). The
+inference part (image resize, pyramid, patches) is grip.preprocess, which the ONNX engine runs as well;
+this module adds augmentation, depth and targets:
 
 - the image is resized to the config's input size (cv2 INTER_AREA), K scaled with
   grip.geometry.resize_intrinsics; the sensor depth is sampled (nearest) at the fine-grid cell centres
@@ -18,39 +20,47 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from grip import geometry
 from grip.benchmark import Pair, load_pairs
-from grip.matching import grid_pixels, image_patches, point_patches
-from grip.pyramid import Pyramid, build_pyramid
+from grip.pipeline import reference_scale
+from grip.preprocess import (
+    MAX_DEPTH,
+    Prepared,
+    depth_masks,
+    image_patch_index,
+    prepare_image,
+    prepare_points,
+    subset,
+)
+from grip.spec import Acceptance, InferenceSpec, PoseSettings
 from model import targets as tg
 from model.config import ModelConfig
 
-MAX_DEPTH = 6.0
+__all__ = [
+    "MAX_DEPTH",
+    "PairDataset",
+    "Sample",
+    "inference_spec",
+    "prepare_sample",
+    "reference_scale",
+    "subset",
+]
 
 
 @dataclass
-class Sample:
-    """Everything one training / evaluation step needs (NumPy)."""
+class Sample(Prepared):
+    """Everything one training / evaluation step needs (NumPy): the inference inputs
+    (:class:`grip.preprocess.Prepared`) plus the sensor depth, the ground truth and the targets."""
 
-    scene: str
-    image_path: str
-    cloud_path: str
-    image: np.ndarray  # (3, H_in, W_in) float32 in [0, 1]
-    pyramid: Pyramid
-    eval_points: np.ndarray  # (N, 3) the fragment points fed to the network (cloud frame)
-    K: np.ndarray  # (3, 3) original-image intrinsics
-    K_input: np.ndarray  # (3, 3) model-input intrinsics
-    depth: np.ndarray  # (H_o, W_o) original sensor depth, metres
-    depth_f: np.ndarray  # (H_f, W_f) depth at the fine-grid cells
-    T_camera_from_cloud: np.ndarray  # (4, 4) ground truth (after augmentation)
-    img_patch_index: np.ndarray  # (M, r*r)
-    img_patch_mask: np.ndarray  # (M,) patch has valid depth
-    pcd_patch_index: np.ndarray  # (N_c, S)
-    pcd_patch_mask: np.ndarray  # (N_c, S)
-    pcd_node_mask: np.ndarray  # (N_c,)
+    scene: str = ""
+    image_path: str = ""
+    cloud_path: str = ""
+    depth: np.ndarray | None = None  # (H_o, W_o) original sensor depth, metres
+    depth_f: np.ndarray | None = None  # (H_f, W_f) depth at the fine-grid cells
+    T_camera_from_cloud: np.ndarray | None = None  # (4, 4) ground truth (after augmentation)
+    img_patch_mask: np.ndarray | None = None  # (M,) patch has valid depth
     targets: dict[str, np.ndarray] | None = None
 
 
@@ -70,12 +80,6 @@ def augment_fragment(
     return moved.astype(np.float32), T_camera_from_cloud @ geometry.invert_pose(T_aug)
 
 
-def subset(points: np.ndarray, count: int | None, rng: np.random.Generator) -> np.ndarray:
-    if count is None or len(points) <= count:
-        return points
-    return points[np.sort(rng.choice(len(points), count, replace=False))]
-
-
 def prepare_sample(
     rgb: np.ndarray,
     depth: np.ndarray,
@@ -91,14 +95,11 @@ def prepare_sample(
     cloud_path: str = "",
     with_targets: bool | None = None,
 ) -> Sample:
-    """Build a :class:`Sample` from raw arrays. ``with_targets`` defaults to ``train``."""
-    ic, pc, tc = cfg.image, cfg.point, cfg.train
-    h_o, w_o = depth.shape
-    h_in, w_in = ic.input_height, ic.input_width
-    K_input = geometry.resize_intrinsics(K, (rgb.shape[0], rgb.shape[1]), (h_in, w_in))
-    if rgb.shape[:2] != (h_in, w_in):
-        rgb = cv2.resize(rgb, (w_in, h_in), interpolation=cv2.INTER_AREA)
-    image = np.ascontiguousarray(rgb.astype(np.float32).transpose(2, 0, 1) / 255.0)
+    """Build a :class:`Sample` from raw arrays (grip.preprocess for the image, the pyramid and the patches;
+    training subsets and augments the cloud first). ``with_targets`` defaults to ``train``."""
+    pc, tc = cfg.point, cfg.train
+    spec = inference_spec(cfg)
+    image, K_input = prepare_image(rgb, K, spec.input_hw)
     cloud = np.asarray(cloud, dtype=np.float32)
     T = np.asarray(T_camera_from_cloud, dtype=np.float64)
     if train:
@@ -108,34 +109,29 @@ def prepare_sample(
                 cloud, T, rng, tc.aug_rotation_deg, tc.aug_translation_sigma, tc.aug_jitter
             )
     else:
-        cloud = subset(cloud, pc.test_points, np.random.default_rng(0))
-    pyr = build_pyramid(cloud, pc.pyramid())
-
-    h_f, w_f = ic.fine_hw
-    s_f = ic.fine_stride
-    centres = grid_pixels(h_f, w_f, s_f)  # model-input pixels
-    orig = np.stack([(centres[:, 0] + 0.5) * w_o / w_in - 0.5, (centres[:, 1] + 0.5) * h_o / h_in - 0.5], 1)
-    depth_f = geometry.sample_depth_nearest(depth, orig).reshape(h_f, w_f).astype(np.float32)
-    ratio = ic.coarse_stride // s_f
-    img_idx = image_patches(h_f, w_f, ratio)
-    img_mask = (depth_f.reshape(-1)[img_idx] > 0).any(axis=1)
-    m = cfg.matching
-    pcd_idx, pcd_mask, node_mask = point_patches(
-        pyr.points[0], pyr.points[-1], m.patch_max_points, m.patch_min_points
-    )
+        cloud = subset(cloud, spec.test_points, np.random.default_rng(0))
+    pyr, pcd_idx, pcd_mask, node_mask = prepare_points(cloud, spec)
+    depth_f, img_mask, _ = depth_masks(depth, spec)
     sample = Sample(
-        scene, image_path, cloud_path, image, pyr, cloud, np.asarray(K, np.float64), K_input, depth, depth_f,
-        T,
-        img_idx, img_mask, pcd_idx, pcd_mask, node_mask,
+        image, pyr, cloud, np.asarray(K, np.float64), K_input, (int(rgb.shape[0]), int(rgb.shape[1])),
+        image_patch_index(spec), pcd_idx, pcd_mask, node_mask, scene, image_path, cloud_path, depth, depth_f,
+        T, img_mask,
     )  # fmt: skip
     if train if with_targets is None else with_targets:
         sample.targets = compute_targets(sample, cfg, rng)
     return sample
 
 
-def reference_scale(reference_width: float | None, image_width: int) -> float:
-    """Factor from thresholds stated at ``reference_width`` pixels wide to the original image (1 for None)."""
-    return 1.0 if reference_width is None else image_width / float(reference_width)
+def inference_spec(cfg: ModelConfig) -> InferenceSpec:
+    """The :class:`grip.spec.InferenceSpec` of a model config (what a bundle's manifest carries). The
+    acceptance rule comes from the config's ``extra.acceptance`` ({"min_inliers", "min_inlier_ratio"}),
+    else grip.spec.Acceptance's defaults."""
+    ic, pc, pn = cfg.image, cfg.point, cfg.pnp
+    pose = PoseSettings(pn.method, pn.max_iterations, pn.reprojection_error, pn.reference_width,
+                        pn.coarse_prior, pn.t0_hypothesis)  # fmt: skip
+    acceptance = Acceptance(**(cfg.extra.get("acceptance") or {}))
+    return InferenceSpec(ic.input_height, ic.input_width, ic.coarse_stride, ic.fine_stride, pc.pyramid(),
+                         cfg.matching, pose, acceptance, pc.test_points)  # fmt: skip
 
 
 def _fine_grid(sample: Sample, cfg: ModelConfig) -> tuple[np.ndarray, int]:
@@ -197,6 +193,8 @@ def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) 
         "pt_cand": cand.pt_cand,
         "pt_pos": cand.pt_pos,
         "pt_neg": cand.pt_neg,
+        "glob_pos": cand.glob_pos,
+        "glob_neg": cand.glob_neg,
     }
 
 

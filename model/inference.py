@@ -1,11 +1,10 @@
-"""Run a stage-1 network on a prepared sample: network -> grip.matching -> grip.pnp -> matches + pose."""
+"""Run a stage-1 network on a prepared sample: the torch network -> grip.pipeline (grip.matching ->
+grip.pnp, the very code the ONNX engine runs) -> matches + pose; checkpoint loading."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -13,25 +12,18 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
-from grip import metrics
+from grip import metrics, pipeline, preprocess
 from grip.errors import GripInputError
-from grip.matching import Correspondences, coarse_correspondences, grid_pixels, match
+from grip.matching import Correspondences
+from grip.pipeline import StageResult, solve_pose
 from model.config import ModelConfig, config_from_dict
-from model.data import Sample, reference_scale
+from model.data import Sample, inference_spec
 from model.stage1 import Stage1Net
 
+__all__ = ["Registration", "StageResult", "solve_pose"]
 
-@dataclass
-class Registration:
-    pixels: np.ndarray  # (K, 2) original-image pixels (u, v)
-    points: np.ndarray  # (K, 3) cloud frame
-    scores: np.ndarray  # (K,)
-    T_camera_from_cloud: np.ndarray | None  # (4, 4) or None when the pose failed
-    num_inliers: int
-    matches: Correspondences
-    inliers: np.ndarray | None = None  # (K,) bool PnP inliers (all False when the pose failed)
-    reason: str | None = None  # why the pose failed (None on success)
-    pose_ms: float = 0.0  # time of the PnP
+
+Registration = StageResult  # one stage's matches and pose (grip.pipeline)
 
 
 def torch_inputs(sample: Sample, device: torch.device | str = "cpu") -> tuple[Any, ...]:
@@ -47,68 +39,17 @@ def torch_inputs(sample: Sample, device: torch.device | str = "cpu") -> tuple[An
 
 def fine_pixels_original(sample: Sample, cfg: ModelConfig) -> np.ndarray:
     """Original-image (u, v) of every fine-grid cell centre: (H_f*W_f, 2)."""
-    ic = cfg.image
-    h_f, w_f = ic.fine_hw
-    return original_pixels(grid_pixels(h_f, w_f, ic.fine_stride), sample, cfg)
-
-
-def coarse_prior(m: Correspondences, sample: Sample, cfg: ModelConfig, threshold: float) -> np.ndarray | None:
-    """Ours (pnp.coarse_prior): a coarse pose from the matched (patch centre, node) pairs, solved by
-    score_ransac with a threshold of one patch (the coarse stride in original-image pixels), or None. The
-    fine RANSAC scores it as its first hypothesis, so registration follows the coarse level when the fine
-    matches are too noisy to sample a pose from."""
-    ic = cfg.image
-    h_c, w_c = ic.coarse_hw
-    patch_px = original_pixels(grid_pixels(h_c, w_c, ic.coarse_stride), sample, cfg)
-    pix, pts, sc = coarse_correspondences(m, patch_px, sample.pyramid.points[-1])
-    patch = ic.coarse_stride * sample.depth.shape[1] / ic.input_width
-    T, _, _ = solve_pose(pts, pix, sample.K, sc, cfg, "score_ransac", threshold=max(threshold, patch))
-    return T
+    return preprocess.fine_pixels(inference_spec(cfg), sample.image_hw)
 
 
 def original_pixels(uv_input: np.ndarray, sample: Sample, cfg: ModelConfig) -> np.ndarray:
     """Model-input pixel coordinates (N, 2) -> original-image pixels (pixel-centre aligned)."""
-    ic = cfg.image
-    h_o, w_o = sample.depth.shape
-    return np.stack(
-        [
-            (uv_input[:, 0] + 0.5) * w_o / ic.input_width - 0.5,
-            (uv_input[:, 1] + 0.5) * h_o / ic.input_height - 0.5,
-        ],
-        1,
-    )
+    return preprocess.input_to_original(uv_input, sample.image_hw, inference_spec(cfg).input_hw)
 
 
-def solve_pose(
-    points: np.ndarray,
-    pixels: np.ndarray,
-    K: np.ndarray,
-    scores: np.ndarray,
-    cfg: ModelConfig,
-    method: str | None,
-    prior: np.ndarray | None = None,
-    *,
-    threshold: float | None = None,
-) -> tuple[np.ndarray | None, np.ndarray, str | None]:
-    """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed).
-    ``prior`` (4, 4): a pose score_ransac scores as its first hypothesis (ignored by the other methods);
-    ``threshold``: the reprojection threshold in original-image pixels (default: pnp.reprojection_error,
-    scaled from pnp.reference_width by the caller)."""
-    none = np.zeros(len(points), bool)
-    if len(points) < metrics.MIN_CORRESPONDENCES:
-        return None, none, f"too few correspondences ({len(points)} < {metrics.MIN_CORRESPONDENCES})"
-    from grip.pnp import solve_pnp
-
-    method = method or cfg.pnp.method
-    extra = {"initial_pose": prior} if prior is not None and method in ("score_ransac", "ransac") else {}
-    res = solve_pnp(
-        points.astype(np.float64), pixels.astype(np.float64), K, scores.astype(np.float64), method=method,
-        max_iterations=None if method == "opencv" else cfg.pnp.max_iterations,  # opencv: the peers' 50,000
-        reprojection_error=cfg.pnp.reprojection_error if threshold is None else threshold, seed=0, **extra,
-    )  # fmt: skip
-    if not res.success:
-        return None, none, res.reason or "PnP found no pose"
-    return np.asarray(res.T_camera_from_cloud, np.float64), np.asarray(res.inliers, bool), None
+def coarse_prior(m: Correspondences, sample: Sample, cfg: ModelConfig, threshold: float) -> np.ndarray | None:
+    """grip.pipeline.coarse_prior of a sample under a model config."""
+    return pipeline.coarse_prior(m, sample, inference_spec(cfg), threshold)
 
 
 def tensors_numpy(*tensors: torch.Tensor) -> tuple[np.ndarray, ...]:
@@ -130,29 +71,15 @@ def match_and_solve(
     method: str | None = None,
     use_depth_mask: bool = True,
     prior: np.ndarray | None = None,
-) -> Registration:
-    """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features (stage 1's
-    or stage 2's refined ones) -> grip.matching.match -> :func:`solve_pose` (``prior``: its prior pose).
-    ``use_depth_mask`` masks image patches / pixels without valid sensor depth (the peers' evaluation
-    protocol; the engine has no depth and does not)."""
-    img_c, pcd_c, img_f, pcd_f = feats
-    pixel_mask = (sample.depth_f.reshape(-1) > 0) if use_depth_mask else None
-    m = match(
-        img_c, pcd_c, img_f, pcd_f, sample.img_patch_index, sample.pcd_patch_index, sample.pcd_patch_mask,
-        sample.pcd_node_mask, cfg.matching, img_patch_mask=sample.img_patch_mask if use_depth_mask else None,
-        img_pixel_mask=pixel_mask,
-    )  # fmt: skip
-    pixels = fine_pixels_original(sample, cfg)[m.pixel_index]
-    points = sample.pyramid.points[0][m.point_index].astype(np.float64)
-    t = time.perf_counter()
-    threshold = cfg.pnp.reprojection_error * reference_scale(cfg.pnp.reference_width, sample.depth.shape[1])
-    if prior is None and cfg.pnp.coarse_prior and (method or cfg.pnp.method) in ("score_ransac", "ransac"):
-        prior = coarse_prior(m, sample, cfg, threshold)
-    T, inliers, reason = solve_pose(
-        points, pixels, sample.K, m.scores, cfg, method, prior, threshold=threshold
-    )
-    pose_ms = 1000.0 * (time.perf_counter() - t)
-    return Registration(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason, pose_ms)
+) -> StageResult:
+    """grip.pipeline.match_and_solve (the engine's matching and PnP) on a sample's features
+    (img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)). ``use_depth_mask`` masks image
+    patches / pixels without valid sensor depth (the peers' evaluation protocol; the engine has no depth
+    and does not)."""
+    masks = {}
+    if use_depth_mask:
+        masks = {"img_patch_mask": sample.img_patch_mask, "img_pixel_mask": sample.depth_f.reshape(-1) > 0}
+    return pipeline.match_and_solve(feats, sample, inference_spec(cfg), method=method, prior=prior, **masks)
 
 
 def register_sample(
@@ -270,16 +197,13 @@ def sample_from_arrays(
     source: str = "cloud",
 ) -> Sample:
     """An evaluation :class:`Sample` without ground truth (identity pose, no targets) from an image (H,W,3)
-    uint8, a cloud (N,3) and K (3,3); without ``depth`` the sensor depth is all invalid (zeros). A cloud
-    that voxel subsampling leaves with fewer than 2 coarse nodes is a GripInputError naming ``source``."""
-    from model.data import prepare_sample
-
+    uint8, a cloud (N,3) and K (3,3) (grip.preprocess.prepare: the engine's inputs, validated; a cloud that
+    voxel subsampling leaves with fewer than 2 coarse nodes is a GripInputError naming ``source``); without
+    ``depth`` the sensor depth is all invalid (zeros)."""
+    prep = preprocess.prepare(rgb, cloud, K, inference_spec(cfg), source=source)
     depth = np.zeros(rgb.shape[:2], np.float32) if depth is None else np.asarray(depth, np.float32)
-    sample = prepare_sample(
-        rgb, depth, cloud, K, np.eye(4), cfg, train=False, rng=np.random.default_rng(0), with_targets=False
+    depth_f, img_mask, _ = preprocess.depth_masks(depth, inference_spec(cfg))
+    fields = {f.name: getattr(prep, f.name) for f in dataclasses.fields(prep)}
+    return Sample(
+        **fields, depth=depth, depth_f=depth_f, T_camera_from_cloud=np.eye(4), img_patch_mask=img_mask
     )
-    nodes = len(sample.pyramid.points[-1])
-    if nodes < 2:
-        raise GripInputError(source, f"too few points: {len(cloud)} points give {nodes} coarse node(s) after "
-                             f"voxel subsampling (need >= 2)", field="count")  # fmt: skip
-    return sample

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from grip import geometry, metrics
+from grip import metrics
+from grip.pipeline import perturbed_pose
 from grip.errors import GripInputError
 from model.config import ModelConfig, config_from_dict
 from model.data import Sample
@@ -155,28 +156,6 @@ def load_any_checkpoint(
 
 
 # ----------------------------------------------------------------------------- initial poses
-def perturbed_pose(
-    T_camera_from_cloud: np.ndarray, centre: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
-    max_translation: float, *, exact: bool = False,
-) -> np.ndarray:  # fmt: skip
-    """T0 (4, 4) = ΔT · T: ΔT rotates about ``centre`` (3,) (cloud frame, mapped to the camera frame) by an
-    angle uniform in [0, max_rotation_deg] about a random axis, then translates by a random direction times
-    a norm uniform in [0, max_translation] (metres). ``exact``: the angle is ``max_rotation_deg`` and the norm
-    ``max_translation`` (T0's rotation error is exactly that angle and ``centre`` moves by exactly that
-    distance in the camera frame: the robustness curve's T0)."""
-    T = np.asarray(T_camera_from_cloud, np.float64)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis) + 1e-12
-    angle = max_rotation_deg if exact else rng.uniform(0.0, max_rotation_deg)
-    R = geometry.axis_angle_to_matrix(axis * np.radians(angle))
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction) + 1e-12
-    norm = max_translation if exact else rng.uniform(0.0, max_translation)
-    c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
-    delta = geometry.make_pose(R, c - R @ c + direction * norm)
-    return delta @ T
-
-
 def perturbed_sample_pose(
     sample: Sample, rng: np.random.Generator, max_rotation_deg: float, max_translation: float, *,
     exact: bool = False,

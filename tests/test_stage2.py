@@ -314,14 +314,14 @@ def test_initial_pose_path_skips_stage1(cfg, sample, monkeypatch):
 
 
 def test_stage2_scores_t0_as_a_ransac_hypothesis(cfg, sample, monkeypatch):
-    from model import inference
+    from grip import pipeline
     from model import inference_stage2 as inf2
 
     net = _net(cfg).eval()
     T_prior = _perturbed_T0(sample, cfg).double().numpy()
     priors = []
-    real = inference.solve_pose
-    monkeypatch.setattr(inference, "solve_pose", lambda *a: priors.append(a[6]) or real(*a))
+    real = pipeline.solve_pose
+    monkeypatch.setattr(pipeline, "solve_pose", lambda *a, **k: priors.append(a[6]) or real(*a, **k))
     inf2.register_sample_stage2(net, sample, cfg, initial_pose=T_prior)
     plain = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
     inf2.register_sample_stage2(net, sample, plain, initial_pose=T_prior)

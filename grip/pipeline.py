@@ -1,0 +1,234 @@
+"""The NumPy half of a registration, shared by the ONNX engine and the torch path: network features ->
+grip.matching -> grip.pnp -> a :class:`StageResult` per stage, the acceptance rule, and the
+:class:`Registration` that ``grip register``, ``grip eval`` and the service report (grip.response).
+
+Pixel thresholds are original-image pixels, or pixels at ``pose.reference_width`` scaled to the image
+(:func:`reference_scale`). With ``pose.coarse_prior`` (ours) a coarse pose solved on the matched
+(patch centre, node) pairs is the fine score-guided RANSAC's first hypothesis.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from grip import geometry
+from grip.matching import Correspondences, coarse_correspondences, match
+from grip.metrics import MIN_CORRESPONDENCES
+from grip.pnp import solve_pnp
+from grip.preprocess import Prepared, coarse_pixels, fine_pixels
+from grip.spec import Acceptance, InferenceSpec, PoseSettings
+
+RANSAC_METHODS = ("score_ransac", "ransac")
+
+
+@dataclass
+class StageResult:
+    """Matches and pose of one stage."""
+
+    pixels: np.ndarray  # (K, 2) original-image pixels (u, v)
+    points: np.ndarray  # (K, 3) cloud frame
+    scores: np.ndarray  # (K,) fine cosine similarity, best first
+    T_camera_from_cloud: np.ndarray | None  # (4, 4) PnP's pose, None when PnP failed
+    num_inliers: int
+    matches: Correspondences
+    inliers: np.ndarray | None = None  # (K,) bool PnP inliers (all False when the pose failed)
+    reason: str | None = None  # why PnP failed (None when it found a pose)
+    pose_ms: float = 0.0  # PnP time
+    match_ms: float = 0.0  # matching time
+
+    @property
+    def num_correspondences(self) -> int:
+        return int(len(self.scores))
+
+    @property
+    def inlier_ratio(self) -> float:
+        return float(self.num_inliers) / self.num_correspondences if self.num_correspondences else 0.0
+
+
+def reference_scale(reference_width: float | None, image_width: int) -> float:
+    """Factor from thresholds stated at ``reference_width`` pixels wide to the original image (1 for None)."""
+    return 1.0 if reference_width is None else image_width / float(reference_width)
+
+
+def solve_pose(
+    points: np.ndarray,
+    pixels: np.ndarray,
+    K: np.ndarray,
+    scores: np.ndarray,
+    pose: PoseSettings,
+    method: str | None,
+    prior: np.ndarray | None = None,
+    *,
+    threshold: float | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray | None, np.ndarray, str | None]:
+    """PnP on original-image pixels -> (T_camera_from_cloud or None, (K,) bool inlier mask, why it failed).
+    ``prior`` (4, 4): a pose score_ransac scores as its first hypothesis (ignored by the other methods);
+    ``threshold``: the reprojection threshold in original-image pixels (default: pose.reprojection_error)."""
+    none = np.zeros(len(points), bool)
+    if len(points) < MIN_CORRESPONDENCES:
+        return None, none, f"too few correspondences ({len(points)} < {MIN_CORRESPONDENCES})"
+    method = method or pose.method
+    extra = {"initial_pose": prior} if prior is not None and method in RANSAC_METHODS else {}
+    res = solve_pnp(
+        points.astype(np.float64), pixels.astype(np.float64), K, scores.astype(np.float64), method=method,
+        max_iterations=None if method == "opencv" else pose.max_iterations,  # opencv: the peers' 50,000
+        reprojection_error=pose.reprojection_error if threshold is None else threshold, seed=seed, **extra,
+    )  # fmt: skip
+    if not res.success:
+        return None, none, res.reason or "PnP found no pose"
+    return np.asarray(res.T_camera_from_cloud, np.float64), np.asarray(res.inliers, bool), None
+
+
+def coarse_prior(
+    m: Correspondences, prep: Prepared, spec: InferenceSpec, threshold: float, *, seed: int = 0
+) -> np.ndarray | None:
+    """Ours (pose.coarse_prior): a coarse pose from the matched (patch centre, node) pairs, solved by
+    score_ransac with a threshold of one patch (the coarse stride in original-image pixels), or None."""
+    pix, pts, sc = coarse_correspondences(m, coarse_pixels(spec, prep.image_hw), prep.pyramid.points[-1])
+    patch = spec.coarse_stride * prep.image_hw[1] / spec.input_width
+    T, _, _ = solve_pose(pts, pix, prep.K, sc, spec.pose, "score_ransac", threshold=max(threshold, patch),
+                         seed=seed)  # fmt: skip
+    return T
+
+
+def match_and_solve(
+    feats: tuple[np.ndarray, ...],
+    prep: Prepared,
+    spec: InferenceSpec,
+    *,
+    method: str | None = None,
+    img_patch_mask: np.ndarray | None = None,
+    img_pixel_mask: np.ndarray | None = None,
+    prior: np.ndarray | None = None,
+    seed: int = 0,
+) -> StageResult:
+    """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features of a stage
+    -> grip.matching.match -> :func:`solve_pose` (``prior``: its first hypothesis; without one and with
+    ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
+    benchmark protocol's; the engine passes none."""
+    img_c, pcd_c, img_f, pcd_f = feats
+    t = time.perf_counter()
+    m = match(
+        img_c, pcd_c, img_f, pcd_f, prep.img_patch_index, prep.pcd_patch_index, prep.pcd_patch_mask,
+        prep.pcd_node_mask, spec.matching, img_patch_mask=img_patch_mask, img_pixel_mask=img_pixel_mask,
+    )  # fmt: skip
+    pixels = fine_pixels(spec, prep.image_hw)[m.pixel_index]
+    points = prep.pyramid.points[0][m.point_index].astype(np.float64)
+    t_pose = time.perf_counter()
+    pose = spec.pose
+    threshold = pose.reprojection_error * reference_scale(pose.reference_width, prep.image_hw[1])
+    if prior is None and pose.coarse_prior and (method or pose.method) in RANSAC_METHODS:
+        prior = coarse_prior(m, prep, spec, threshold, seed=seed)
+    T, inliers, reason = solve_pose(
+        points, pixels, prep.K, m.scores, pose, method, prior, threshold=threshold, seed=seed
+    )
+    done = time.perf_counter()
+    return StageResult(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason,
+                       1000.0 * (done - t_pose), 1000.0 * (t_pose - t))  # fmt: skip
+
+
+def accept(result: StageResult, rule: Acceptance) -> tuple[bool, str | None]:
+    """The acceptance rule (docs/engine.md): PnP found a pose with >= ``min_inliers`` inliers and an inlier
+    share >= ``min_inlier_ratio`` -> (True, None); else (False, the reason)."""
+    if result.T_camera_from_cloud is None:
+        return False, result.reason or "PnP found no pose"
+    n, ratio = result.num_inliers, result.inlier_ratio
+    if n < rule.min_inliers or ratio < rule.min_inlier_ratio:
+        return False, (
+            f"too little inlier support: {n} inliers of {result.num_correspondences} correspondences "
+            f"({100.0 * ratio:.1f} %); a pose needs >= {rule.min_inliers} and >= "
+            f"{100.0 * rule.min_inlier_ratio:.1f} %"
+        )
+    return True, None
+
+
+# the timings of one registration, ms (None: the step did not run)
+TIMING_KEYS = ("decode", "preprocess", "stage1", "stage1_matching", "stage1_pose", "splat", "stage2",
+               "matching", "pose", "total")  # fmt: skip
+
+
+@dataclass
+class Registration:
+    """One registration: the final stage's matches and pose, stage 1's (None when an initial pose was
+    given), the T0 stage 2 refined (None: stage 2 did not run), whether the pose passed the acceptance rule,
+    per-step timings (:data:`TIMING_KEYS`, ms) and the model that made it (name, version, sha256, stage)."""
+
+    final: StageResult
+    stage1: StageResult | None
+    T_init: np.ndarray | None
+    refined: bool
+    success: bool
+    reason: str | None
+    timings_ms: dict[str, float | None] = field(default_factory=dict)
+    model: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def T_camera_from_cloud(self) -> np.ndarray | None:
+        """The accepted pose (4, 4), None when the registration failed."""
+        return self.final.T_camera_from_cloud if self.success else None
+
+    @property
+    def num_inliers(self) -> int:
+        return self.final.num_inliers
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.final.inlier_ratio
+
+
+def finish(
+    final: StageResult,
+    stage1: StageResult | None,
+    T_init: np.ndarray | None,
+    refined: bool,
+    rule: Acceptance,
+    timings_ms: dict[str, float | None],
+    model: dict[str, Any],
+) -> Registration:
+    """The :class:`Registration` of a run: the acceptance rule applied to ``final`` (stage 1's failure to
+    give stage 2 a T0 is named in the reason)."""
+    success, reason = accept(final, rule)
+    if not success and stage1 is not None and not refined and final.T_camera_from_cloud is None:
+        reason = f"stage 1 found no initial pose: {reason}"
+    timings = {k: timings_ms.get(k) for k in TIMING_KEYS}
+    return Registration(final, stage1, T_init, refined, success, reason, timings, dict(model))
+
+
+def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_pose") -> np.ndarray | None:
+    """A finite 4x4 T_camera_from_cloud as float64, or None; GripInputError otherwise."""
+    if initial_pose is None:
+        return None
+    from grip.errors import GripInputError
+
+    T = np.asarray(initial_pose, np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise GripInputError(source, "must be a finite 4x4 T_camera_from_cloud", field="shape")
+    return T
+
+
+# ----------------------------------------------------------------------------- initial poses
+def perturbed_pose(
+    T_camera_from_cloud: np.ndarray, centre: np.ndarray, rng: np.random.Generator, max_rotation_deg: float,
+    max_translation: float, *, exact: bool = False,
+) -> np.ndarray:  # fmt: skip
+    """T0 (4, 4) = ΔT · T: ΔT rotates about ``centre`` (3,) (cloud frame, mapped to the camera frame) by an
+    angle uniform in [0, max_rotation_deg] about a random axis, then translates by a random direction times
+    a norm uniform in [0, max_translation] (metres). ``exact``: the angle is ``max_rotation_deg`` and the norm
+    ``max_translation`` (T0's rotation error is exactly that angle and ``centre`` moves by exactly that
+    distance in the camera frame: the robustness curve's T0)."""
+    T = np.asarray(T_camera_from_cloud, np.float64)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis) + 1e-12
+    angle = max_rotation_deg if exact else rng.uniform(0.0, max_rotation_deg)
+    R = geometry.axis_angle_to_matrix(axis * np.radians(angle))
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction) + 1e-12
+    norm = max_translation if exact else rng.uniform(0.0, max_translation)
+    c = T[:3, :3] @ np.asarray(centre, np.float64) + T[:3, 3]
+    delta = geometry.make_pose(R, c - R @ c + direction * norm)
+    return delta @ T

@@ -15,6 +15,7 @@ patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``,
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -32,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--every", type=int, default=60)
     p.add_argument("--seed", type=int, default=0, help="torch seed (initialisation)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--save", help="write the fitted network here (.safetensors + card) for diagnostics")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -100,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             extra = "T0 = ground truth"
         ir = 100 * np.mean([r.inlier_ratio for r in res])
         reg_n = sum(bool(r.registered()) for r in res)
-        print(f"step {step}: {extra} IR {ir:.2f} % registered {reg_n} of {len(res)}", flush=True)
+        detail = ", ".join(f"{r.num_correspondences} / {r.rmse:.2f} m" for r in res)
+        print(f"step {step}: {extra} IR {ir:.2f} % registered {reg_n} of {len(res)} "
+              f"(correspondences / RMSE per pair: {detail})", flush=True)  # fmt: skip
         net.train()
 
     report(0)
@@ -120,6 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         opt.step()
         if step % args.every == 0 or step == args.steps:
             report(step)
+    if args.save:
+        from model.train import save_checkpoint
+
+        save_checkpoint(Path(args.save), net, cfg, {"stage": args.stage, "step": args.steps}, None)
     return 0
 
 

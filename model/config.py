@@ -126,6 +126,16 @@ class LossConfig:
     reference_width: float | None = None
     coarse_weight: float = 1.0
     fine_weight: float = 1.0
+    # fine loss negatives: "local" (ours: the partner's node patch / the 3x3 patches around the partner),
+    # "global" (2D3D-MATR: the sampled pixels against the sampled points), "both" (the mean of the two)
+    fine_mode: str = "local"
+
+    def __post_init__(self) -> None:
+        if self.fine_mode not in ("local", "global", "both"):
+            raise GripInputError(
+                "config", f"loss.fine_mode must be local, global or both, got {self.fine_mode!r}",
+                field="fine_mode",
+            )  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,22 @@ def fine_circle_loss(
     return sum(terms) / len(terms)
 
 
+def fine_global_circle_loss(
+    img_feats_f: Tensor, pcd_feats_f: Tensor, pixel: Tensor, point: Tensor, pos: Tensor, neg: Tensor,
+    cfg: LossConfig,
+) -> Tensor:  # fmt: skip
+    """2D3D-MATR's fine loss: circle loss over the (S, S) distances between the sampled ground-truth pixels
+    ``img_feats_f[pixel]`` and points ``pcd_feats_f[point]``, rows and columns, with bool masks pos / neg."""
+    if pixel.numel() == 0:
+        return img_feats_f.sum() * 0.0
+    a, b = img_feats_f[pixel], pcd_feats_f[point]
+    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * a @ b.T, min=1e-8))
+    row, row_ok = circle_terms(dist, pos, neg, None, cfg, cfg.fine_log_scale, dim=1)
+    col, col_ok = circle_terms(dist, pos, neg, None, cfg, cfg.fine_log_scale, dim=0)
+    terms = [x[ok].mean() for x, ok in ((row, row_ok), (col, col_ok)) if ok.any()]
+    return sum(terms) / len(terms) if terms else dist.sum() * 0.0
+
+
 def circle_losses(
     img_feats_c: Tensor,
     pcd_feats_c: Tensor,
@@ -122,8 +138,15 @@ def circle_losses(
     coarse = coarse_circle_loss(
         img_feats_c, pcd_feats_c, t["overlaps"], t["img_patch_mask"], t["pcd_node_mask"], cfg
     )
-    fine = fine_circle_loss(
-        img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"],
-        t["pt_cand"], t["pt_pos"], t["pt_neg"], cfg,
-    )  # fmt: skip
+    fines = []
+    if cfg.fine_mode in ("local", "both"):
+        fines.append(fine_circle_loss(
+            img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["pix_cand"], t["pix_pos"], t["pix_neg"],
+            t["pt_cand"], t["pt_pos"], t["pt_neg"], cfg,
+        ))  # fmt: skip
+    if cfg.fine_mode in ("global", "both"):
+        fines.append(fine_global_circle_loss(
+            img_feats_f, pcd_feats_f, t["pixel"], t["point"], t["glob_pos"], t["glob_neg"], cfg
+        ))  # fmt: skip
+    fine = sum(fines) / len(fines)
     return cfg.coarse_weight * coarse + cfg.fine_weight * fine, coarse, fine

@@ -33,6 +33,8 @@ class FineCandidates:
     pt_cand: np.ndarray  # (S, B) candidate pixels for the point anchor (pad = H_f*W_f)
     pt_pos: np.ndarray  # (S, B) bool
     pt_neg: np.ndarray  # (S, B) bool
+    glob_pos: np.ndarray  # (S, S) bool: sampled pixel i and sampled point j are a ground-truth pair
+    glob_neg: np.ndarray  # (S, S) bool: ... farther apart than the negative radius / pixels
 
 
 def fine_gt(
@@ -136,7 +138,8 @@ def fine_candidates(
 ) -> FineCandidates:
     """Sample <= ``num_samples`` ground-truth pairs; candidates of a pixel anchor = its partner + the points
     of the partner's node patch; of a point anchor = the fine pixels in the 3x3 coarse patches around its
-    partner. Negatives: farther than ``neg_radius`` in 3D (pixels with depth) or ``neg_pixels`` in 2D."""
+    partner. Negatives: farther than ``neg_radius`` in 3D (pixels with depth) or ``neg_pixels`` in 2D. The
+    global masks pair every sampled pixel with every sampled point (2D3D-MATR's fine loss)."""
     h_f, w_f = depth_f.shape
     n_pts = len(points_f)
     sel = rng.permutation(len(gt_pixel))[:num_samples]
@@ -170,4 +173,11 @@ def fine_candidates(
     pt_cand, pt_valid = _window_pixels(pixel, w_f, h_f, ratio)
     pt_pos = pt_cand == pixel[:, None]
     pt_neg = negatives(pt_cand, np.broadcast_to(point[:, None], pt_cand.shape), pt_valid) & ~pt_pos
-    return FineCandidates(pixel, point, pix_cand, pix_pos, pix_neg, pt_cand, pt_pos, pt_neg)
+    # global (the reference's fine loss): every sampled pixel against every sampled point
+    s = len(pixel)
+    grid_pix, grid_pt = np.broadcast_to(pixel[:, None], (s, s)), np.broadcast_to(point[None, :], (s, s))
+    glob_pos = np.eye(s, dtype=bool) | (point[:, None] == point[None, :])
+    glob_neg = negatives(grid_pix, grid_pt, np.ones((s, s), bool)) & ~glob_pos
+    return FineCandidates(
+        pixel, point, pix_cand, pix_pos, pix_neg, pt_cand, pt_pos, pt_neg, glob_pos, glob_neg
+    )

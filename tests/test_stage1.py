@@ -346,3 +346,28 @@ def test_training_and_evaluation_voxelise_then_cap_the_same_way(cfg):
     for a, b in zip(tr.pyramid.points, ev.pyramid.points):
         np.testing.assert_array_equal(a, b)
     assert len(tr.pyramid.points[0]) <= pc.max_points
+
+
+def test_fine_global_circle_loss_prefers_matching_features():
+    from model.losses import fine_global_circle_loss
+
+    gen = torch.Generator().manual_seed(0)
+    s, c = 12, 16
+    base = torch.nn.functional.normalize(torch.randn(s, c, generator=gen), dim=1)
+    img_f = torch.cat([base, torch.zeros(4, c)])
+    pos, neg = torch.eye(s, dtype=torch.bool), ~torch.eye(s, dtype=torch.bool)
+    idx = torch.arange(s)
+    good = fine_global_circle_loss(img_f, base, idx, idx, pos, neg, LossConfig())
+    shuffled = base[torch.roll(idx, 3)]
+    bad = fine_global_circle_loss(img_f, shuffled, idx, idx, pos, neg, LossConfig())
+    assert float(good) < float(bad)
+    empty = fine_global_circle_loss(img_f, base, idx[:0], idx[:0], pos[:0, :0], neg[:0, :0], LossConfig())
+    assert float(empty) == 0.0
+
+
+def test_global_fine_targets_pair_every_sample(cfg, sample):
+    t = sample.targets
+    s = len(t["pixel"])
+    assert t["glob_pos"].shape == t["glob_neg"].shape == (s, s)
+    assert t["glob_pos"].diagonal().all() and not (t["glob_pos"] & t["glob_neg"]).any()
+    assert t["glob_neg"].mean() > 0.5  # most sampled pairs are far apart

@@ -35,6 +35,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ),
     ("bench", "synth"): ("grip.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
     ("train",): ("model.commands_train", "train stage 1 or 2 on a benchmark (needs the train extra)"),
+    ("export",): (
+        "export.bundle",
+        "export a checkpoint to an ONNX bundle (graphs + manifest.json + model card; needs the train extra)",
+    ),
     ("eval",): (
         "model.commands_eval",
         "evaluate a checkpoint or bundle: per-scene IR / FMR / RR / RRE / RTE",

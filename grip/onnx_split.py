@@ -69,6 +69,7 @@ class SplitSession:
         providers: list[str] | None = None,
     ) -> None:
         source = str(model) if isinstance(model, (str, Path)) else "onnx model"
+        self._source = source
         try:
             proto = onnx.load(str(model)) if isinstance(model, (str, Path)) else model
         except Exception as exc:  # noqa: BLE001 - any parse failure is bad input
@@ -187,17 +188,35 @@ class SplitSession:
         extractor = onnx.utils.Extractor(model)
         self.part_a = self.part_b = None
         self._sess_a = self._sess_b = None
-        if self._a_outputs:
-            self.part_a = extractor.extract_model(self._a_inputs, self._a_outputs)
-            self._sess_a = ort.InferenceSession(self.part_a.SerializeToString(), opts, providers=providers)
-        if self._b_outputs:
-            self.part_b = extractor.extract_model(self._b_inputs, self._b_outputs)
-            self._sess_b = ort.InferenceSession(self.part_b.SerializeToString(), opts, providers=providers)
+        try:
+            if self._a_outputs:
+                self.part_a = extractor.extract_model(self._a_inputs, self._a_outputs)
+                self._sess_a = ort.InferenceSession(
+                    self.part_a.SerializeToString(), opts, providers=providers
+                )
+            if self._b_outputs:
+                self.part_b = extractor.extract_model(self._b_inputs, self._b_outputs)
+                self._sess_b = ort.InferenceSession(
+                    self.part_b.SerializeToString(), opts, providers=providers
+                )
+        except Exception as exc:  # noqa: BLE001 - onnxruntime's load errors have no common type
+            raise GripInputError(
+                self._source, f"onnxruntime cannot load the graph: {exc}", field="onnx"
+            ) from None
 
     # ------------------------------------------------------------------ running
     def run(self, feeds: Mapping[str, np.ndarray], output_names: list[str] | None = None) -> list[np.ndarray]:
         """Run the whole graph: part A in onnxruntime, the NumPy splat, part B; returns the requested
-        (default: all) graph outputs in order. Raises GripInputError for a missing feed."""
+        (default: all) graph outputs in order (and keeps the timings in ``self.timings``). Raises
+        GripInputError for a missing feed."""
+        result, self.timings = self.run_with_timings(feeds, output_names)
+        return result
+
+    def run_with_timings(
+        self, feeds: Mapping[str, np.ndarray], output_names: list[str] | None = None
+    ) -> tuple[list[np.ndarray], dict[str, float]]:
+        """:meth:`run` returning (outputs, timings ms) and keeping no state: safe to call from several
+        threads at once (onnxruntime sessions are)."""
         t0 = time.perf_counter()
         missing = [x for x in self._needed_feeds if x not in feeds]
         if missing:
@@ -229,11 +248,11 @@ class SplitSession:
         names = self.output_names if output_names is None else output_names
         result = [env[x] for x in names]
         total = time.perf_counter() - t0
-        self.timings = {
+        timings = {
             "part_a": ta * 1e3,
             "splat": tk * 1e3,
             "part_b": tb * 1e3,
             "total": total * 1e3,
             "overhead": (total - ta - tk - tb) * 1e3,
         }
-        return result
+        return result, timings

@@ -1,0 +1,85 @@
+"""The response JSON of a registration (DESIGN §5), built here and only here: ``grip register`` (bundle or
+checkpoint), ``grip eval``'s per-pair poses and the HTTP service all call :func:`registration_json`.
+
+    {"success", "reason" (only when it failed), "pose": {"T_camera_from_cloud", "rotation", "translation",
+     "quaternion_wxyz"} | null, "num_correspondences", "num_inliers", "inlier_ratio",
+     "correspondences": {"pixels", "points", "scores", "inlier"}, "stage1": {"pose", "num_correspondences",
+     "num_inliers"} | null, "timings_ms": {grip.pipeline.TIMING_KEYS}, "model": {"name", "version", "sha256",
+     "stage"}}
+
+``pose`` is null unless the registration passed the acceptance rule (docs/engine.md); ``num_inliers`` and
+``inlier_ratio`` are those of the final PnP either way. ``stage1`` is stage 1's PnP (T0), null when an
+initial pose was given.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from grip import geometry
+from grip.pipeline import TIMING_KEYS, Registration, StageResult
+
+
+def pose_json(T: np.ndarray | None) -> dict[str, Any] | None:
+    """The pose object of a 4x4 ``T_camera_from_cloud`` (None -> None)."""
+    if T is None:
+        return None
+    T = np.asarray(T, np.float64)
+    return {
+        "T_camera_from_cloud": T.tolist(),
+        "rotation": T[:3, :3].tolist(),
+        "translation": T[:3, 3].tolist(),
+        "quaternion_wxyz": geometry.matrix_to_quaternion(T[:3, :3]).tolist(),
+    }
+
+
+def stage_summary(result: StageResult | None) -> dict[str, Any] | None:
+    if result is None:
+        return None
+    return {
+        "pose": pose_json(result.T_camera_from_cloud),
+        "num_correspondences": result.num_correspondences,
+        "num_inliers": int(result.num_inliers),
+    }
+
+
+def correspondences_json(result: StageResult, limit: int | None = None) -> dict[str, list]:
+    """The final matches (best first), at most ``limit`` of them."""
+    n = result.num_correspondences if limit is None else max(0, min(int(limit), result.num_correspondences))
+    inliers = result.inliers if result.inliers is not None else np.zeros(result.num_correspondences, bool)
+    return {
+        "pixels": np.asarray(result.pixels[:n], np.float64).tolist(),
+        "points": np.asarray(result.points[:n], np.float64).tolist(),
+        "scores": np.asarray(result.scores[:n], np.float64).tolist(),
+        "inlier": np.asarray(inliers[:n], bool).tolist(),
+    }
+
+
+def registration_json(
+    reg: Registration,
+    *,
+    return_correspondences: bool = True,
+    max_correspondences: int | None = None,
+    extra_timings: dict[str, float | None] | None = None,
+) -> dict[str, Any]:
+    """The response dict of a :class:`grip.pipeline.Registration` (module doc). ``extra_timings`` (e.g. the
+    caller's ``decode`` and ``total``) override the registration's."""
+    timings = {k: reg.timings_ms.get(k) for k in TIMING_KEYS}
+    timings.update(extra_timings or {})
+    out: dict[str, Any] = {"success": bool(reg.success)}
+    if not reg.success:
+        out["reason"] = reg.reason or "registration failed"
+    out.update(
+        pose=pose_json(reg.T_camera_from_cloud),
+        num_correspondences=reg.final.num_correspondences,
+        num_inliers=int(reg.num_inliers),
+        inlier_ratio=round(float(reg.inlier_ratio), 6),
+    )
+    if return_correspondences:
+        out["correspondences"] = correspondences_json(reg.final, max_correspondences)
+    out["stage1"] = stage_summary(reg.stage1)
+    out["timings_ms"] = {k: None if v is None else round(float(v), 3) for k, v in timings.items()}
+    out["model"] = dict(reg.model)
+    return out

@@ -2,7 +2,8 @@
 
 A command module provides ``add_arguments(parser)`` and ``run(args) -> int``. Only ``train``,
 ``export`` and ``serve`` reach up into ``model/``, ``export/`` or ``service/`` (DESIGN §2), and ``eval`` /
-``register`` with ``--checkpoint`` (they run the torch model; their modules import torch only then);
+``register`` with ``--checkpoint`` (grip.commands_eval / grip.commands_register run the torch model then;
+with ``--bundle`` they are torch-free);
 ``bench splat`` also times the torch op and therefore needs the ``train`` extra.
 """
 
@@ -40,11 +41,11 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "export a checkpoint to an ONNX bundle (graphs + manifest.json + model card; needs the train extra)",
     ),
     ("eval",): (
-        "model.commands_eval",
+        "grip.commands_eval",
         "evaluate a checkpoint or bundle: per-scene IR / FMR / RR / RRE / RTE",
     ),
     ("register",): (
-        "model.commands_register",
+        "grip.commands_register",
         "register an image with a point cloud: pose and 2D-3D correspondences (JSON)",
     ),
 }

@@ -14,6 +14,7 @@ several threads at once. Results are deterministic for a ``seed`` (the PnP's).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,12 @@ class Registrar:
     @property
     def spec(self):  # noqa: ANN201 - grip.spec.InferenceSpec
         return self.bundle.spec
+
+    def replace_pose_settings(self, **changes: Any) -> None:
+        """Change the bundle's pose settings (grip.spec.PoseSettings fields) for this Registrar, e.g.
+        ``t0_hypothesis=False`` (grip eval --no-t0-hypothesis)."""
+        spec = dataclasses.replace(self.spec, pose=dataclasses.replace(self.spec.pose, **changes))
+        self.bundle = dataclasses.replace(self.bundle, spec=spec)
 
     @property
     def stages(self) -> int:
@@ -191,7 +198,8 @@ class Registrar:
             timings.update(stage1_matching=reg1.match_ms, stage1_pose=reg1.pose_ms)
             if stage == 1 or reg1.T_camera_from_cloud is None:
                 timings["total"] = 1000.0 * (time.perf_counter() - t_start)
-                return finish(reg1, reg1, None, False, self.spec.acceptance, timings, self.model)
+                return finish(reg1, reg1, None, False, self.spec.acceptance, timings, self.model,
+                              stage2_expected=stage == 2)  # fmt: skip
             T_init = reg1.T_camera_from_cloud
         else:
             T_init = initial_pose

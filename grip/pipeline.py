@@ -189,11 +189,13 @@ def finish(
     rule: Acceptance,
     timings_ms: dict[str, float | None],
     model: dict[str, Any],
+    *,
+    stage2_expected: bool = False,
 ) -> Registration:
-    """The :class:`Registration` of a run: the acceptance rule applied to ``final`` (stage 1's failure to
-    give stage 2 a T0 is named in the reason)."""
+    """The :class:`Registration` of a run: the acceptance rule applied to ``final`` (when stage 2 was to run
+    but stage 1 gave it no T0, the reason says so)."""
     success, reason = accept(final, rule)
-    if not success and stage1 is not None and not refined and final.T_camera_from_cloud is None:
+    if not success and stage2_expected and not refined:
         reason = f"stage 1 found no initial pose: {reason}"
     timings = {k: timings_ms.get(k) for k in TIMING_KEYS}
     return Registration(final, stage1, T_init, refined, success, reason, timings, dict(model))

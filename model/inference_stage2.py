@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from grip import metrics
-from grip.pipeline import perturbed_pose
 from grip.errors import GripInputError
+from grip.pipeline import check_initial_pose, perturbed_pose
 from model.config import ModelConfig, config_from_dict
 from model.data import Sample
 from model.inference import (
@@ -45,8 +45,8 @@ class Stage2Registration:
     stage1: Registration | None  # stage 1's matches and pose (None with a given initial pose)
     T_init: np.ndarray | None  # (4, 4) the T0 stage 2 rendered at (None: stage 2 did not run)
     refined: bool  # stage 2 ran
-    # ms: "stage1" (network, and matching + PnP for T0), "stage2" (network + matching; None: it did not
-    # run), "pose" (final PnP)
+    # ms (grip.pipeline.TIMING_KEYS): "stage1" (network), "stage1_matching", "stage1_pose" (T0),
+    # "stage2" (network, splat inside), "matching", "pose" (final); absent: the step did not run
     timings_ms: dict[str, float | None] = field(default_factory=dict)
 
 
@@ -62,36 +62,33 @@ def register_sample_stage2(
     """Stage 1 -> T0 -> stage 2 -> matching -> PnP on one sample. With ``initial_pose`` (4, 4)
     ``T_camera_from_cloud`` stage 1's matching and PnP are skipped and stage 2 refines that pose (stage 1's
     network still provides the features stage 2 builds on)."""
-    if initial_pose is not None:
-        initial_pose = np.asarray(initial_pose, np.float64)
-        if initial_pose.shape != (4, 4) or not np.isfinite(initial_pose).all():
-            raise GripInputError("initial_pose", "must be a finite 4x4 T_camera_from_cloud", field="shape")
-    t_start = time.perf_counter()
+    initial_pose = check_initial_pose(initial_pose)
+    t = time.perf_counter()
     device = next(net.parameters()).device
     inputs = torch_inputs(sample, device)
     with torch.no_grad():
         f = net.stage1.features(*inputs)
+    timings: dict[str, float | None] = {"stage1": 1000.0 * (time.perf_counter() - t)}
     reg1 = None
     if initial_pose is None:
         feats1 = tensors_numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f)
         reg1 = match_and_solve(feats1, sample, cfg, method=method, use_depth_mask=use_depth_mask)
+        timings.update(stage1_matching=reg1.match_ms, stage1_pose=reg1.pose_ms)
         if reg1.T_camera_from_cloud is None:  # stage 1's PnP was the last one
-            stage1_ms = 1000.0 * (time.perf_counter() - t_start) - reg1.pose_ms
-            timings = {"stage1": stage1_ms, "stage2": None, "pose": reg1.pose_ms}
             return Stage2Registration(reg1, reg1, None, False, timings)
         T_init = reg1.T_camera_from_cloud
     else:
         T_init = initial_pose
-    t_stage2 = time.perf_counter()
+    t = time.perf_counter()
     K_c = coarse_intrinsics(sample.K_input, cfg.image.coarse_stride).to(device)
     T0 = torch.as_tensor(T_init, dtype=torch.float32, device=device)
     with torch.no_grad():
         out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
     feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
+    timings["stage2"] = 1000.0 * (time.perf_counter() - t)  # the network, the splat inside
     prior = T_init if cfg.pnp.t0_hypothesis else None
     reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
-    stage2_ms = 1000.0 * (time.perf_counter() - t_stage2) - reg2.pose_ms
-    timings = {"stage1": 1000.0 * (t_stage2 - t_start), "stage2": stage2_ms, "pose": reg2.pose_ms}
+    timings.update(matching=reg2.match_ms, pose=reg2.pose_ms)
     return Stage2Registration(reg2, reg1, T_init, True, timings)
 
 

@@ -17,8 +17,11 @@ from grip.cli import main  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
-RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "stage1", "timings_ms", "model"}
-TIMING_KEYS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total"}
+RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "stage1", "timings_ms",
+                 "model"}  # fmt: skip
+# DESIGN §5's timing keys, plus stage 1's matching and PnP and the final matching apart
+TIMING_KEYS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total", "stage1_matching",
+               "stage1_pose", "matching"}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +53,7 @@ def _check_response(printed, full, stage):
     n = full["num_correspondences"]
     assert np.shape(c["pixels"]) == (n, 2) and np.shape(c["points"]) == (n, 3) and len(c["scores"]) == n
     assert sum(c["inlier"]) == full["num_inliers"] and np.all(np.diff(c["scores"]) <= 0)
+    assert full["inlier_ratio"] == pytest.approx(full["num_inliers"] / max(n, 1), abs=1e-6)
     if full["success"]:
         p = full["pose"]
         T = np.asarray(p["T_camera_from_cloud"])
@@ -145,9 +149,9 @@ def test_register_bad_inputs(checkpoints, pair, tmp_path, capsys):
     rc, _, err = _register(capsys, "--checkpoint", s1, *base, "--initial-pose", good_pose)
     assert rc == 2 and err.startswith("grip register: error: --initial-pose [stage]: stage 1 does not"), err
     rc, _, err = _register(capsys, "--bundle", tmp_path, *base)
-    assert rc == 2 and err.startswith("grip register: error: --bundle: ") and "not available yet" in err, err
-    rc, _, err = _register(capsys, *base)
-    assert rc == 2 and "--checkpoint" in err, err
+    assert rc == 2 and err.startswith(f"grip register: error: {tmp_path / 'manifest.json'}: bundle has no"), err
+    rc, _, err = _register(capsys, "--url", "http://localhost:1", *base)
+    assert rc == 2 and err.startswith("grip register: error: --url: ") and "not available yet" in err, err
 
 
 def test_demo_uses_shipped_stage2_else_stage1_weights(bench, checkpoints, tmp_path, capsys):

@@ -1,0 +1,192 @@
+"""``grip eval (--checkpoint CKPT | --bundle DIR) --bench BENCH [--split test] [--stage {1,2}]
+[--solver {ransac,weighted,opencv}] [--initial-pose-noise DEG,CM] [--json OUT]``: per-scene IR / FMR / RR /
+RRE / RTE (PROTOCOL §3) and the eval JSON of DESIGN §5.
+
+``--bundle`` runs the torch-free engine (grip.engine.Registrar) on every pair with the benchmark protocol's
+depth masks (grip.preprocess.depth_masks); ``--checkpoint`` runs the torch model (model.commands_eval,
+imported only then). Both read the pairs, preprocess, match and solve with the same grip code, so the two
+agree up to the graphs' float error. A stage-2 model's default ``--stage 2`` reports the refined results
+(T0 from its stage 1), ``--stage 1`` stage 1's own. ``--initial-pose-noise DEG,CM`` starts stage 2 from
+the ground truth moved by a rotation of exactly DEG degrees (random axis through the cloud centre) and a
+translation of exactly CM cm (random direction), seeded per pair by (``--noise-seed``, pair index), instead
+of stage 1's T0 (the robustness curve).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from grip.errors import GripInputError
+
+SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="stage-1 or stage-2 checkpoint (torch): .safetensors / .json "
+                     "card / run folder (best, else last)")  # fmt: skip
+    src.add_argument("--bundle", type=Path, help="ONNX bundle folder (the torch-free engine)")
+    parser.add_argument("--bench", type=Path, required=True)
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--stage", type=int, choices=(1, 2), default=None,
+                        help="which stage's results (default: the model's; 1 on a stage-2 model: its "
+                             "stage 1)")  # fmt: skip
+    parser.add_argument("--solver", choices=sorted(SOLVERS), default="ransac")
+    parser.add_argument("--initial-pose-noise", default=None, metavar="DEG,CM",
+                        help="stage 2 only: start from the ground truth rotated by DEG degrees and moved by "
+                             "CM cm instead of stage 1's T0")  # fmt: skip
+    parser.add_argument("--noise-seed", type=int, default=0,
+                        help="seed of --initial-pose-noise (pair i draws from (seed, i))")  # fmt: skip
+    parser.add_argument("--json", type=Path, default=None, help="write the eval JSON here")
+    parser.add_argument("--limit", type=int, default=None, help="evaluate only the first N pairs")
+    parser.add_argument("--shard", default=None, metavar="I/N",
+                        help="evaluate pairs i with i %% N == I (merge the JSONs with "
+                             "`python -m model.commands_eval OUT.json IN.json...`)")  # fmt: skip
+    parser.add_argument("--no-depth-mask", action="store_true",
+                        help="do not mask image patches without sensor depth at matching (default: masked, "
+                             "as the peers evaluate)")  # fmt: skip
+    parser.add_argument("--no-t0-hypothesis", action="store_true",
+                        help="stage 2: do not score T0 as a RANSAC hypothesis (the paper's PnP)")  # fmt: skip
+    parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
+
+
+def parse_noise(text: str | None) -> tuple[float, float] | None:
+    """``"DEG,CM"`` -> (degrees, metres), both finite and >= 0; None -> None."""
+    if text is None:
+        return None
+    try:
+        deg, cm = (float(x) for x in text.split(","))
+    except ValueError:
+        raise GripInputError("--initial-pose-noise", f"expected DEG,CM (e.g. 10,20), got {text!r}",
+                             field="values") from None  # fmt: skip
+    if not (0.0 <= deg < float("inf") and 0.0 <= cm < float("inf")):
+        raise GripInputError("--initial-pose-noise", f"DEG and CM must be finite and >= 0, got {text!r}",
+                             field="values")  # fmt: skip
+    return deg, cm / 100.0
+
+
+def pair_indices(n: int, shard: str | None) -> list[int]:
+    """range(n), or the pairs i with i % N == I of ``shard`` "I/N"."""
+    indices = list(range(n))
+    if shard:
+        try:
+            i, count = (int(x) for x in shard.split("/"))
+        except ValueError:
+            raise GripInputError("--shard", f"expected I/N, got {shard!r}") from None
+        indices = indices[i::count]
+    return indices
+
+
+def initial_pose_config(noise: tuple[float, float] | None, seed: int, init_rmse: list[float]) -> Any:
+    """The eval JSON's ``config.initial_pose`` of stage 2: "stage1", or the ground-truth noise and how many of
+    those T0 were already registered."""
+    from grip import metrics
+
+    if noise is None:
+        return "stage1"
+    return {
+        "source": "ground_truth_noise", "rotation_deg": noise[0], "translation_cm": 100.0 * noise[1],
+        "seed": seed,
+        # share of pairs whose initial pose is already registered (RMSE < RR threshold), over pairs
+        "registered_percent": 100.0 * float(np.mean(np.asarray(init_rmse) < metrics.RR_THRESHOLD)),
+        "median_rmse_m": float(np.median(init_rmse)),
+    }  # fmt: skip
+
+
+def report(summary: dict[str, Any], out: Path | None) -> None:
+    from grip import metrics
+
+    print(metrics.format_table(summary))
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(summary, indent=1))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.checkpoint is not None:
+        from model.commands_eval import run_checkpoint  # the one reach into model/
+
+        return int(run_checkpoint(args) or 0)
+    return run_bundle(args)
+
+
+def _relative(path: Path, root: Path) -> str:
+    try:
+        return str(Path(path).relative_to(root))
+    except ValueError:
+        return str(path)
+
+
+def run_bundle(args: argparse.Namespace) -> int:
+    """``grip eval --bundle``: the engine on every pair of the split (module doc)."""
+    from tqdm import tqdm
+
+    from grip import metrics, preprocess
+    from grip.benchmark import load_pairs
+    from grip.engine import Registrar
+    from grip.pipeline import perturbed_pose
+
+    noise = parse_noise(args.initial_pose_noise)
+    registrar = Registrar(args.bundle, intra_op_threads=args.threads)
+    spec = registrar.spec
+    if args.no_t0_hypothesis:
+        registrar.replace_pose_settings(t0_hypothesis=False)
+        spec = registrar.spec
+    stage = registrar.stages if args.stage is None else args.stage
+    if stage > registrar.stages:
+        raise GripInputError(str(args.bundle), f"--stage {stage} asked of a stage-{registrar.stages} bundle",
+                             field="stage")  # fmt: skip
+    if noise is not None and stage != 2:
+        raise GripInputError("--initial-pose-noise", "perturbs stage 2's initial pose: it needs a stage-2 "
+                             "bundle and --stage 2")  # fmt: skip
+    pairs = load_pairs(args.bench, args.split)
+    n = len(pairs) if args.limit is None else min(args.limit, len(pairs))
+    indices = pair_indices(n, args.shard)
+    depth_mask = not args.no_depth_mask
+    results, init_rmse = [], []
+    t0 = time.time()
+    bench = Path(args.bench)
+    for i in tqdm(indices, desc=f"eval {args.split}", file=sys.stderr, disable=None, mininterval=5.0):
+        pair = pairs[i]
+        rgb, depth, cloud = (
+            pair.read_image(),
+            pair.read_depth(max_depth=preprocess.MAX_DEPTH),
+            pair.read_cloud(),
+        )
+        prep = preprocess.prepare(rgb, cloud, pair.K, spec, source=str(pair.cloud))
+        masks = {}
+        if depth_mask:
+            _, patch_mask, pixel_mask = preprocess.depth_masks(depth, spec)
+            masks = {"img_patch_mask": patch_mask, "img_pixel_mask": pixel_mask}
+        T_init = None
+        if noise is not None:
+            pts = prep.eval_points
+            centre = pts.mean(axis=0) if len(pts) else np.zeros(3)
+            rng = np.random.default_rng([args.noise_seed, i])
+            T_init = perturbed_pose(pair.T_camera_from_cloud, centre, rng, *noise, exact=True)
+            init_rmse.append(metrics.registration_rmse(pts, pair.T_camera_from_cloud, T_init))
+        reg = registrar.register_prepared(prep, T_init, solver=args.solver, stage=stage, **masks)
+        final = reg.final
+        names = (pair.scene, _relative(pair.image, bench), _relative(pair.cloud, bench))
+        results.append(metrics.evaluate_pair(
+            *names, final.pixels, final.points, depth, pair.K, pair.T_camera_from_cloud,
+            final.T_camera_from_cloud, prep.eval_points,
+        ))  # fmt: skip
+    model = registrar.model
+    summary = metrics.aggregate(results, config={
+        "bundle": str(args.bundle), "model": model["name"], "model_version": model["version"], "stage": stage,
+        "checkpoint_stage": registrar.stages,
+        "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
+        "split": args.split, "bench": str(args.bench), "solver": args.solver, "depth_mask": depth_mask,
+        "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "pairs_evaluated": len(indices),
+        "seconds": round(time.time() - t0, 2), "shard": args.shard,
+    })  # fmt: skip
+    report(summary, args.json)
+    return 0

@@ -22,21 +22,34 @@ import numpy as np
 from grip.matching import MatchingConfig
 
 FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
+# pose settings are swept too, as "pnp.NAME" (e.g. pnp.coarse_prior=0,1 pnp.reprojection_error=4,8)
+PNP_FIELDS = {"pnp.coarse_prior": "bool", "pnp.reprojection_error": "float", "pnp.max_iterations": "int"}
 
 
 def parse_grid(items: list[str]) -> dict[str, list[float | int]]:
-    """["coarse_k=1,3", ...] -> {"coarse_k": [1, 3], ...}; names must be MatchingConfig fields."""
+    """["coarse_k=1,3", ...] -> {"coarse_k": [1, 3], ...}; names must be MatchingConfig fields or
+    PNP_FIELDS."""
     grid: dict[str, list[float | int]] = {}
+    names = {**FIELDS, **PNP_FIELDS}
     for item in items:
         name, sep, values = item.partition("=")
-        if not sep or name not in FIELDS or not values:
-            raise SystemExit(f"--grid {item!r}: expected NAME=V1,V2,... with NAME one of {sorted(FIELDS)}")
-        cast = int if FIELDS[name] in (int, "int") else float
+        if not sep or name not in names or not values:
+            raise SystemExit(f"--grid {item!r}: expected NAME=V1,V2,... with NAME one of {sorted(names)}")
+        cast = int if names[name] in (int, "int", "bool") else float
         try:
             grid[name] = [cast(v) for v in values.split(",")]
         except ValueError:
             raise SystemExit(f"--grid {item!r}: the values must be {cast.__name__}s") from None
     return grid
+
+
+def with_setting(cfg, setting: dict[str, float | int]):
+    """``cfg`` with the matching and pnp.* values of one grid row."""
+    from model.inference import replace_matching
+
+    pnp = {k[4:]: (bool(v) if PNP_FIELDS[k] == "bool" else v) for k, v in setting.items() if k in PNP_FIELDS}
+    cfg = replace_matching(cfg, **{k: v for k, v in setting.items() if k not in PNP_FIELDS})
+    return cfg.replace(pnp=dataclasses.replace(cfg.pnp, **pnp)) if pnp else cfg
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,13 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     from grip import metrics
     from model.data import PairDataset
-    from model.inference import (
-        features_numpy,
-        load_checkpoint,
-        match_and_solve,
-        pair_result,
-        replace_matching,
-    )
+    from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result
     from model.train import spread_indices
 
     net, cfg, card = load_checkpoint(args.checkpoint)
@@ -74,14 +81,14 @@ def main(argv: list[str] | None = None) -> int:
         s = ds[int(i)]
         feats = features_numpy(net, s)
         for j, setting in enumerate(settings):
-            results[j].append(pair_result(s, match_and_solve(feats, s, replace_matching(cfg, **setting))))
+            results[j].append(pair_result(s, match_and_solve(feats, s, with_setting(cfg, setting))))
     rows = []
     for setting, res in zip(settings, results):
         ir = np.array([r.inlier_ratio for r in res])
         rr = np.array([r.registered() for r in res])
         rows.append({**setting, "IR": 100 * ir.mean(), "FMR": 100 * (ir >= 0.1).mean(), "RR": 100 * rr.mean(),
                      "pairs": len(res)})  # fmt: skip
-    default = {k: getattr(cfg.matching, k) for k in grid}
+    default = {k: getattr(cfg.pnp, k[4:]) if k in PNP_FIELDS else getattr(cfg.matching, k) for k in grid}
     print(
         f"{args.checkpoint} (step {card.get('step')}), {args.split}, {len(index)} pairs; * = the checkpoint's"
     )

@@ -108,6 +108,15 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert rows[1]["IR"] == pytest.approx(res["mean"]["IR"]) and rows[1]["RR"] == pytest.approx(
         res["mean"]["RR"]
     )
+    # pose settings sweep too: the checkpoint's own (no coarse prior) again equals grip eval
+    done = subprocess.run([*sweep, "--grid", "pnp.coarse_prior=0,1", "--json", str(tmp_path / "sweep2.json")],
+                          capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "sweep2.json").read_text())["rows"]
+    assert [r["pnp.coarse_prior"] for r in rows] == [0, 1]
+    assert rows[0]["IR"] == pytest.approx(res["mean"]["IR"]) and rows[0]["RR"] == pytest.approx(
+        res["mean"]["RR"]
+    )
     bad = subprocess.run([*sweep, "--grid", "coarse_kk=1"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode != 0 and "coarse_kk" in bad.stderr
     # two shards merged give the same table as one run

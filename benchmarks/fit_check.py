@@ -15,6 +15,7 @@ patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -83,16 +84,23 @@ def main(argv: list[str] | None = None) -> int:
     def report(step: int) -> None:
         net.eval()
         if args.stage == 1:
-            pir, pir_any, res, fine = [], [], [], []
+            pir, pir_any, res, fine, no_prior = [], [], [], [], []
             for s in evals:
                 feats = features_numpy(net, s)
                 reg, ov = match_and_solve(feats, s, cfg), s.targets["overlaps"]
+                if cfg.pnp.coarse_prior:  # the same matches solved without the coarse prior (ablation)
+                    plain = match_and_solve(
+                        feats, s, cfg.replace(pnp=dataclasses.replace(cfg.pnp, coarse_prior=False))
+                    )
+                    no_prior.append(pair_result(s, plain).registered())
                 pir.append(patch_inlier_ratio(s, cfg, reg, ov_min[id(s)], peers=True))
                 pir_any.append(patch_inlier_ratio(s, cfg, reg, ov))
                 res.append(pair_result(s, reg))
                 fine.append(fine_stats(feats[2], feats[3], s, cfg, ov))
             extra = (f"PIR {100 * np.mean(pir):.1f} % (>0: {100 * np.mean(pir_any):.1f} %), "
-                     "fine IR on the ground-truth patch pairs "
+                     + (f"registered without the coarse prior {sum(no_prior)} of {len(no_prior)}, "
+                        if no_prior else "")
+                     + "fine IR on the ground-truth patch pairs "
                      f"{100 * np.nanmean([f['fine_ir'] for f in fine]):.1f} % "
                      f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip
         else:

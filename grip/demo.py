@@ -3,9 +3,8 @@
 1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``;
 2. draw its contact sheet;
 3. build image/fragment pairs with the benchmark builder;
-4. if a trained checkpoint is shipped under ``weights/`` (stage 2 ``stage2*.safetensors`` first, else stage 1
-   ``stage1*.safetensors``), register one test pair with it through ``grip register``'s code path
-   (model.commands_register) and print the pose error against the ground truth.
+4. register one test pair with the shipped ONNX bundle (grip.bundle.DEFAULT_BUNDLE, or ``--bundle``) through
+   the torch-free engine ``grip register`` uses, and print the pose error against the ground truth.
 Everything goes under ``runs/demo/`` (git-ignored).
 """
 
@@ -20,23 +19,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def shipped_checkpoint(weights: Path) -> Path | None:
-    """The checkpoint the demo registers with: the first ``stage2*.safetensors`` under ``weights``, else the
-    first ``stage1*.safetensors``, else None."""
-    for pattern in ("stage2*.safetensors", "stage1*.safetensors"):
-        found = sorted(Path(weights).glob(pattern))
-        if found:
-            return found[0]
-    return None
-
-
-def _register_first_pair(bench: Path, checkpoint: Path) -> None:
-    """Run a shipped checkpoint on the first test pair as ``grip register`` does (needs torch; skipped
-    without it)."""
+def _register_first_pair(bench: Path, bundle: Path) -> None:
+    """Register the first test pair with an ONNX bundle as ``grip register`` does (torch-free)."""
     from grip.benchmark import load_pairs
+    from grip.engine import Registrar
     from grip.geometry import rotation_angle_deg
     from grip.metrics import registration_rmse
-    from model.commands_register import register_with_checkpoint
+    from grip.response import registration_json
 
     pairs = load_pairs(bench, "test")
     if not pairs:
@@ -44,22 +33,19 @@ def _register_first_pair(bench: Path, checkpoint: Path) -> None:
         return
     pair = pairs[0]
     cloud = pair.read_cloud()
-    try:
-        response = register_with_checkpoint(checkpoint, pair.read_image(), cloud, pair.K)
-    except ModuleNotFoundError as exc:
-        print(f"[demo] skipping registration: {exc.name} is not installed (pip install -e '.[train]')")
-        return
-    stage = response["model"]["stage"]
-    print(f"[demo] registered {pair.image.name} against {pair.cloud.name} (stage {stage}): "
-          f"{response['num_correspondences']} correspondences")  # fmt: skip
+    response = registration_json(Registrar(bundle).register(pair.read_image(), cloud, pair.K))
+    model = response["model"]
+    print(f"[demo] registered {pair.image.name} against {pair.cloud.name} ({model['name']} "
+          f"{model['version']}, stage {model['stage']}): {response['num_correspondences']} correspondences, "
+          f"{response['num_inliers']} inliers")  # fmt: skip
     if not response["success"]:
-        print(f"       the pose estimate failed ({response.get('reason')})")
+        print(f"       no pose: {response.get('reason')}")
         return
     T_gt, T = pair.T_camera_from_cloud, np.asarray(response["pose"]["T_camera_from_cloud"])
     print(
         f"       rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, "
         f"translation error {np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, "
-        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm, inliers {response['num_inliers']}"
+        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm"
     )
 
 
@@ -68,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(ROOT / "runs" / "demo"))
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--size", default="320x240")
-    parser.add_argument("--weights", default=str(ROOT / "weights"), help="folder of the shipped checkpoints")
+    parser.add_argument("--bundle", default=None, help="ONNX bundle (default: the shipped one)")
     args = parser.parse_args(argv)
 
     from grip import io
@@ -87,13 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] 3/4 building the benchmark -> {bench}")
     summary = prepare_benchmark("7scenes", data, bench, min_overlap=0.3, val=False, overwrite=True)
     print("       pairs per split: " + ", ".join(f"{k} {v['pairs']}" for k, v in summary["splits"].items()))
-    ckpt = shipped_checkpoint(Path(args.weights))
-    if ckpt is not None:
-        print(f"[demo] 4/4 registering a test pair with {ckpt}")
-        _register_first_pair(bench, ckpt)
+    from grip.bundle import DEFAULT_BUNDLE
+
+    bundle = Path(args.bundle) if args.bundle else DEFAULT_BUNDLE
+    if (bundle / "manifest.json").is_file():
+        print(f"[demo] 4/4 registering a test pair with the bundle {bundle}")
+        _register_first_pair(bench, bundle)
     else:
-        print(f"[demo] 4/4 no trained weights are shipped under {args.weights} yet "
-              "(stage2*.safetensors / stage1*.safetensors): registration step skipped")  # fmt: skip
+        print(f"[demo] 4/4 no bundle at {bundle}: registration step skipped")
     return 0
 
 

@@ -1,10 +1,8 @@
 """``grip register --checkpoint`` end to end on a toy pair with tiny random checkpoints: stage 1, stage 2
 (from stage 1's T0 and from --initial-pose), the response JSON (DESIGN §5, HTTP schema), --json / --viz, one
-bad input per kind (exit 2, ``grip register: error: <file> [<field>]: <problem>``), and ``make demo``'s
-choice and use of the shipped weights."""
+bad input per kind (exit 2, ``grip register: error: <file> [<field>]: <problem>``)."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -17,8 +15,8 @@ from grip.cli import main  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
-RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "stage1", "timings_ms",
-                 "model"}  # fmt: skip
+RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "stage1",
+                 "timings_ms", "model"}  # fmt: skip
 # DESIGN §5's timing keys, plus stage 1's matching and PnP and the final matching apart
 TIMING_KEYS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total", "stage1_matching",
                "stage1_pose", "matching"}  # fmt: skip
@@ -149,22 +147,8 @@ def test_register_bad_inputs(checkpoints, pair, tmp_path, capsys):
     rc, _, err = _register(capsys, "--checkpoint", s1, *base, "--initial-pose", good_pose)
     assert rc == 2 and err.startswith("grip register: error: --initial-pose [stage]: stage 1 does not"), err
     rc, _, err = _register(capsys, "--bundle", tmp_path, *base)
-    assert rc == 2 and err.startswith(f"grip register: error: {tmp_path / 'manifest.json'}: bundle has no"), err
+    assert rc == 2 and err.startswith(f"grip register: error: {tmp_path / 'manifest.json'}: bundle has no"), (
+        err
+    )
     rc, _, err = _register(capsys, "--url", "http://localhost:1", *base)
     assert rc == 2 and err.startswith("grip register: error: --url: ") and "not available yet" in err, err
-
-
-def test_demo_uses_shipped_stage2_else_stage1_weights(bench, checkpoints, tmp_path, capsys):
-    from grip import demo
-
-    weights = tmp_path / "weights"
-    weights.mkdir()
-    assert demo.shipped_checkpoint(weights) is None
-    for stage, name in (("stage1", "stage1-tiny"), ("stage2", "stage2-tiny")):
-        for suffix in (".safetensors", ".json"):
-            shutil.copy(checkpoints[stage].with_suffix(suffix), (weights / name).with_suffix(suffix))
-        assert demo.shipped_checkpoint(weights) == weights / f"{name}.safetensors"  # stage 2 wins
-    capsys.readouterr()
-    demo._register_first_pair(bench, demo.shipped_checkpoint(weights))
-    out = capsys.readouterr().out
-    assert "(stage 2): " in out and "correspondences" in out

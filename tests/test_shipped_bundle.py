@@ -1,0 +1,75 @@
+"""The shipped bundle (grip.bundle.DEFAULT_BUNDLE, exported from weights/stage2-cpu-small.safetensors): it
+loads and checks torch-free, ``grip register`` uses it without --bundle, ``make demo`` registers with it,
+and a fresh export of the committed checkpoint reproduces it (the same file sha256s when the exporting
+packages are the same, else the same outputs)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from grip.bundle import DEFAULT_BUNDLE, load_bundle
+
+CHECKPOINT = DEFAULT_BUNDLE.parent / "stage2-cpu-small.safetensors"
+
+
+def test_shipped_bundle_is_the_committed_stage2_model():
+    bundle = load_bundle(DEFAULT_BUNDLE)  # sha256s of every file checked
+    card = json.loads(CHECKPOINT.with_suffix(".json").read_text())
+    assert bundle.stages == 2 and bundle.model["name"] == "cpu-small"
+    assert bundle.model["sha256"] == card["sha256"]
+    assert json.loads((DEFAULT_BUNDLE / "model_card.json").read_text()) == card
+    assert bundle.manifest["export_check"]["max"] <= 1e-4
+
+
+def test_register_without_bundle_uses_the_shipped_one(bench, capsys):
+    from grip.benchmark import load_pairs
+    from grip.cli import main
+
+    pair = load_pairs(bench, "test")[0]
+    K = pair.K
+    capsys.readouterr()
+    rc = main(["register", "--image", str(pair.image), "--cloud", str(pair.cloud), "--threads", "1",
+               "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"])  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["model"]["name"] == "cpu-small" and out["model"]["stage"] == 2
+    assert out["timings_ms"]["splat"] is not None or out["stage1"]["pose"] is None
+
+
+def test_demo_registers_with_a_bundle(bench, capsys):
+    from grip import demo
+
+    capsys.readouterr()
+    demo._register_first_pair(bench, DEFAULT_BUNDLE)
+    out = capsys.readouterr().out
+    assert "cpu-small" in out and "correspondences" in out
+
+
+@pytest.mark.slow
+def test_fresh_export_of_the_committed_checkpoint_matches_the_shipped_bundle(tmp_path):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnxscript")
+    from export.bundle import _packages, example_pair, export_bundle, parity
+    from model.inference_stage2 import load_any_checkpoint
+    from model.toydata import toy_pair
+
+    torch.set_num_threads(1)
+    shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())
+    fresh = export_bundle(CHECKPOINT, tmp_path / "fresh")
+    assert fresh["model"] == shipped["model"] and fresh["inference"] == shipped["inference"]
+    same = ("torch", "onnx", "onnxscript")
+    if all(_packages()[k] == shipped["packages"][k] for k in same):
+        for name, entry in shipped["stages"].items():
+            assert fresh["stages"][name]["sha256"] == entry["sha256"], name
+    # the shipped graphs against the torch checkpoint on a cloud other than the traced one
+    net, cfg, _ = load_any_checkpoint(CHECKPOINT)
+    from model.inference import sample_from_arrays
+
+    rgb, _, cloud, K, T = toy_pair(240, 320, seed=4)
+    sample = sample_from_arrays(rgb, cloud[::3], K, cfg)
+    assert len(sample.pyramid.points[0]) != len(example_pair(cfg)[0].pyramid.points[0])
+    check = parity(net, DEFAULT_BUNDLE, sample, T, 2)
+    assert check["max"] <= 1e-4, check
+    assert np.isfinite(check["max"])

@@ -34,6 +34,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "export.bench_splat",
         "benchmark the Gaussian splatter: NumPy, torch, split ONNX graph",
     ),
+    ("bench", "pipeline"): (
+        "grip.bench_pipeline",
+        "time one registration per step: the ONNX bundle against torch eager, median / p90",
+    ),
     ("bench", "synth"): ("grip.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
     ("train",): ("model.commands_train", "train stage 1 or 2 on a benchmark (needs the train extra)"),
     ("export",): (

@@ -418,3 +418,24 @@ def test_solver_option_changes_only_the_pose(bundles, pair):
     b = reg.register(rgb, cloud, K, T, solver="weighted")
     np.testing.assert_array_equal(a.final.scores, b.final.scores)
     assert dataclasses.asdict(reg.spec.pose)["method"] == "score_ransac"
+
+
+def test_bench_pipeline_times_bundle_and_torch(bundles, checkpoints, bench, tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", "pipeline", "--bench", f"{bench}:1", "--bundle", str(bundles["stage2"][1]),
+            "--checkpoint", str(checkpoints["stage2"]), "--runs", "2", "--warmup", "0", "--t0", "gt",
+            "--json", str(out)]  # fmt: skip
+    assert main([*args, "--markdown"]) == 0
+    assert "| splat |" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    entry = report["pairs"][0]
+    assert entry["pair"] == f"{bench}:1" and report["runs"] == 2
+    for engine in ("bundle", "torch"):
+        steps = entry[engine]
+        assert {"decode", "preprocess", "stage1", "stage2", "matching", "pose", "total"} <= set(steps)
+        assert "stage1_pose" not in steps  # T0 given: stage 1's PnP skipped
+        assert all(s["n"] == 2 and s["p90"] >= s["median"] > 0 for s in steps.values())
+    assert "splat" in entry["bundle"] and "splat" not in entry["torch"]
+    assert entry["torch_over_bundle"] == pytest.approx(
+        entry["torch"]["total"]["median"] / entry["bundle"]["total"]["median"]
+    )

@@ -73,3 +73,30 @@ def test_fresh_export_of_the_committed_checkpoint_matches_the_shipped_bundle(tmp
     check = parity(net, DEFAULT_BUNDLE, sample, T, 2)
     assert check["max"] <= 1e-4, check
     assert np.isfinite(check["max"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("initial_pose", [False, True])
+def test_committed_model_torch_vs_shipped_bundle(initial_pose):
+    """The committed checkpoint in torch and the shipped bundle on one toy pair at the model's input size:
+    >= 95 % identical correspondences, the same pose within 1 mm / 0.1 deg."""
+    torch = pytest.importorskip("torch")
+    from grip.engine import Registrar
+    from model.commands_register import registration_with_checkpoint
+    from model.toydata import toy_pair
+
+    torch.set_num_threads(1)
+    rgb, _, cloud, K, T = toy_pair(240, 320, seed=6)
+    T0 = T if initial_pose else None
+    ref = registration_with_checkpoint(CHECKPOINT, rgb, cloud, K, initial_pose=T0)
+    got = Registrar(intra_op_threads=1).register(rgb, cloud, K, T0)
+    key = lambda r: set(zip(r.final.matches.pixel_index.tolist(), r.final.matches.point_index.tolist()))  # noqa: E731
+    a, b = key(got), key(ref)
+    assert len(a & b) / max(len(a | b), 1) >= 0.95 and len(a) > 0
+    assert got.refined == ref.refined and got.success == ref.success
+    Ta, Tb = got.final.T_camera_from_cloud, ref.final.T_camera_from_cloud
+    assert (Ta is None) == (Tb is None)
+    if Ta is not None:
+        assert np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]) < 1e-3
+        chord = np.linalg.norm(Ta[:3, :3] - Tb[:3, :3]) / np.sqrt(8.0)
+        assert np.degrees(2.0 * np.arcsin(min(chord, 1.0))) < 0.1

@@ -439,3 +439,34 @@ def test_bench_pipeline_times_bundle_and_torch(bundles, checkpoints, bench, tmp_
     assert entry["torch_over_bundle"] == pytest.approx(
         entry["torch"]["total"]["median"] / entry["bundle"]["total"]["median"]
     )
+
+
+def test_acceptance_sweep_scores_rules_and_recommends_one(bundles, bench, tmp_path):
+    """benchmarks/acceptance_sweep.py: the rule table on hand-made pairs, and the script end to end."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import acceptance_sweep as sweep
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    rows = [  # two right poses with strong support, two wrong ones with weak support, one without a pose
+        {"has_pose": True, "right": True, "num_inliers": 80, "inlier_ratio": 0.4},
+        {"has_pose": True, "right": True, "num_inliers": 40, "inlier_ratio": 0.25},
+        {"has_pose": True, "right": False, "num_inliers": 12, "inlier_ratio": 0.06},
+        {"has_pose": True, "right": False, "num_inliers": 35, "inlier_ratio": 0.08},
+        {"has_pose": False, "right": False, "num_inliers": 0, "inlier_ratio": 0.0},
+    ]
+    table = sweep.sweep(rows, [6, 30, 50], [0.0, 0.1])
+    by = {(r["min_inliers"], r["min_inlier_ratio"]): r for r in table}
+    assert by[(6, 0.0)]["wrong_accepted"] == 1.0 and by[(6, 0.0)]["right_accepted"] == 1.0
+    assert by[(30, 0.0)]["wrong_accepted"] == 0.5 and by[(30, 0.1)]["wrong_accepted"] == 0.0
+    assert by[(50, 0.1)]["right_accepted"] == 0.5 and by[(50, 0.1)]["precision"] == 1.0
+    best = sweep.recommend(table, max_wrong=0.0)
+    assert (best["min_inliers"], best["min_inlier_ratio"]) == (6, 0.1)  # all right kept, no wrong one
+    out = tmp_path / "sweep.json"
+    script = ROOT / "benchmarks" / "acceptance_sweep.py"
+    cmd = [sys.executable, str(script), "--bundle", str(bundles["stage2"][1]), "--bench", str(bench),
+           "--split", "test", "--json", str(out)]  # fmt: skip
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    assert len(data["rows"]) == 2 and len(data["table"]) == 7 * 6 and "| min_inliers |" in res.stdout

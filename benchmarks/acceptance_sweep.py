@@ -6,9 +6,9 @@ does at serve time (no depth masks), each PnP pose is labelled right or wrong by
 - ``right_accepted``: share of the right poses it keeps (recall);
 - ``precision``: share of the accepted poses that are right.
 
-The recommended rule is the one with the highest ``right_accepted`` among those with ``wrong_accepted <=
---max-wrong`` (ties: the smaller thresholds). It is printed as the config snippet the export writes into the
-manifest (``extra: {acceptance: {...}}``).
+The recommended rule is the one with the highest ``right_accepted`` (> 0) among those with
+``wrong_accepted <= --max-wrong`` (ties: the smaller thresholds). It is printed as the config snippet the
+export writes into the manifest (``extra: {acceptance: {...}}``).
 
     python benchmarks/acceptance_sweep.py --bench data/synth-s2 --split val --pairs 200 \\
         [--bundle DIR] [--initial-pose-noise 2,5] [--min-inliers 6,10,20,30,50] \\
@@ -48,8 +48,8 @@ def sweep(rows: list[dict[str, Any]], min_inliers: list[int], min_ratio: list[fl
 
 def recommend(table: list[dict[str, Any]], max_wrong: float) -> dict[str, Any] | None:
     """The rule keeping the most right poses among those with wrong_accepted <= max_wrong (ties: smaller)."""
-    ok = [r for r in table if r["wrong_accepted"] <= max_wrong]
-    if not ok:
+    ok = [r for r in table if r["wrong_accepted"] <= max_wrong and r["right_accepted"] > 0]
+    if not ok:  # no rule keeps a right pose without accepting too many wrong ones
         return None
     return max(ok, key=lambda r: (r["right_accepted"], -r["min_inliers"], -r["min_inlier_ratio"]))
 
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {r['min_inliers']} | {r['min_inlier_ratio']:.2f} | {r['accepted']} | "
               f"{100 * r['wrong_accepted']:.1f} | {100 * r['right_accepted']:.1f} | {prec} |")  # fmt: skip
     if best is None:
-        print(f"no rule of the grid keeps wrong accepted <= {100 * args.max_wrong:.1f} %")
+        print(f"no rule of the grid keeps a right pose with wrong accepted <= {100 * args.max_wrong:.1f} %")
     else:
         snippet = {"min_inliers": best["min_inliers"], "min_inlier_ratio": best["min_inlier_ratio"]}
         print(

@@ -28,6 +28,7 @@ from grip.errors import GripInputError
 from grip.onnx_split import SplitSession
 from grip.pipeline import Registration, StageResult, check_initial_pose, finish, match_and_solve
 from grip.preprocess import Prepared
+from grip.spec import InferenceSpec
 
 FEATURES = ("img_feats_c", "pcd_feats_c", "img_feats_f", "pcd_feats_f")
 SOLVERS = {
@@ -97,7 +98,8 @@ class Registrar:
                                  field="io")  # fmt: skip
 
     @property
-    def spec(self):  # noqa: ANN201 - grip.spec.InferenceSpec
+    def spec(self) -> InferenceSpec:
+        """The bundle's input size, pyramid, matching, pose and acceptance settings."""
         return self.bundle.spec
 
     def replace_pose_settings(self, **changes: Any) -> None:
@@ -151,7 +153,8 @@ class Registrar:
         self, prep: Prepared, stage1: dict[str, np.ndarray], T_init: np.ndarray
     ) -> tuple[tuple[np.ndarray, ...], dict[str, float]]:
         """Stage 2 (split session) at T0 ``T_init`` -> (the 4 refined features, the split's timings ms)."""
-        assert self._stage2 is not None
+        if self._stage2 is None:
+            raise GripInputError(str(self.bundle.path), "this bundle has no stage 2", field="stage")
         env = dict(stage1)
         env["nodes"] = prep.pyramid.points[-1]
         env["K_c"] = geometry.scale_intrinsics(prep.K_input, self.spec.coarse_stride).astype(np.float32)

@@ -12,6 +12,7 @@ import argparse
 import hashlib
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ from model.inference import checkpoint_paths, checkpoint_stage, sample_from_arra
 from model.stage2 import coarse_intrinsics, stage2_inputs
 
 STAGE1_FILE, STAGE2_FILE, CARD_FILE = "stage1.onnx", "stage2.onnx", "model_card.json"
+PARITY_WARN = 1e-4  # relative error above which the export warns
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +44,11 @@ def run(args: argparse.Namespace) -> int:
     manifest = export_bundle(args.checkpoint, args.out)
     check = manifest["export_check"]
     print(json.dumps({"bundle": str(args.out), "model": manifest["model"], "export_check": check}, indent=1))
+    if check["max"] > PARITY_WARN:
+        print(f"grip export: warning: an output differs from torch by {check['max']:.1e} (relative, > "
+              f"{PARITY_WARN:.0e}); nearly identical features (a collapsed level), whose centring amplifies "
+              "float32 noise, do that; compare the correspondences (docs/engine.md)",
+              file=sys.stderr)  # fmt: skip
     return 0
 
 

@@ -100,3 +100,29 @@ def test_committed_model_torch_vs_shipped_bundle(initial_pose):
         assert np.linalg.norm(Ta[:3, 3] - Tb[:3, 3]) < 1e-3
         chord = np.linalg.norm(Ta[:3, :3] - Tb[:3, :3]) / np.sqrt(8.0)
         assert np.degrees(2.0 * np.arcsin(min(chord, 1.0))) < 0.1
+
+
+@pytest.mark.slow
+def test_committed_stage1_exports_a_stage1_bundle_with_the_same_matches(tmp_path):
+    """weights/stage1-cpu-small -> a stage-1 bundle; its correspondences equal torch's on a toy pair although
+    its collapsed coarse image features differ by ~1e-3 relative (docs/engine.md)."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnxscript")
+    from export.bundle import export_bundle
+    from grip.engine import Registrar
+    from model.commands_register import registration_with_checkpoint
+    from model.toydata import toy_pair
+
+    torch.set_num_threads(1)
+    checkpoint = DEFAULT_BUNDLE.parent / "stage1-cpu-small.safetensors"
+    manifest = export_bundle(checkpoint, tmp_path / "s1")
+    assert manifest["model"]["stage"] == 1 and sorted(manifest["stages"]) == ["stage1"]
+    assert manifest["export_check"]["stage1"]["img_feats_f"] <= 1e-4
+    assert manifest["export_check"]["max"] <= 5e-3
+    rgb, _, cloud, K, _ = toy_pair(240, 320, seed=6)
+    ref = registration_with_checkpoint(checkpoint, rgb, cloud, K)
+    got = Registrar(tmp_path / "s1", intra_op_threads=1).register(rgb, cloud, K)
+    key = lambda r: set(zip(r.final.matches.pixel_index.tolist(), r.final.matches.point_index.tolist()))  # noqa: E731
+    a, b = key(got), key(ref)
+    assert len(a) > 0 and len(a & b) / len(a | b) >= 0.95
+    assert got.num_inliers == ref.num_inliers and got.reason == ref.reason

@@ -1,0 +1,57 @@
+"""benchmarks/stage1_report.py: test rooms apart from the training rooms' test sequences; the identity
+pose's RR."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from grip import benchmark, metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _report_module():
+    spec = importlib.util.spec_from_file_location("stage1_report", ROOT / "benchmarks" / "stage1_report.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["stage1_report"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
+    from model.toydata import write_toy_bench
+
+    bench = write_toy_bench(tmp_path / "bench", {"train": 1, "test": 2}, 64, 80)  # train: toy-a; test: a, b
+    test_pairs = benchmark.load_pairs(bench, "test")
+    # toy-a registered (rmse 1 cm), toy-b not; pair b's ground truth is made the identity to see it counted
+    lines = (bench / "metadata" / "test.jsonl").read_text().splitlines()
+    b = json.loads(lines[1])
+    b["T_camera_from_cloud"] = np.eye(4).tolist()
+    lines[1] = json.dumps(b)
+    (bench / "metadata" / "test.jsonl").write_text("\n".join(lines) + "\n")
+    results = [
+        metrics.PairResult(
+            p.scene, str(p.image.relative_to(bench)), str(p.cloud.relative_to(bench)), 100, ir, rmse
+        )
+        for p, ir, rmse in zip(test_pairs, (0.5, 0.05), (0.01, float("inf")))
+    ]
+    (tmp_path / "eval.json").write_text(json.dumps(metrics.aggregate(results)))
+    out = tmp_path / "report.json"
+    assert (
+        _report_module().main(
+            ["--bench", str(bench), "--eval", str(tmp_path / "eval.json"), "--json", str(out)]
+        )
+        == 0
+    )
+    rows = json.loads(out.read_text())
+    names = ("test rooms (never trained on)", "test sequences of the training rooms", "all test pairs")
+    rooms, seen, every = (rows[k] for k in names)
+    assert (rooms["mean"]["pairs"], seen["mean"]["pairs"], every["mean"]["pairs"]) == (1, 1, 2)
+    assert rooms["mean"]["RR"] == 0.0 and seen["mean"]["RR"] == 100.0 and every["mean"]["RR"] == 50.0
+    assert rooms["identity_RR"] == 100.0 and seen["identity_RR"] == 0.0
+    assert "| test rooms (never trained on) | 1 (1) |" in capsys.readouterr().out

@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	# torch is pinned (2.13.0 CPU build lies on disk); install it first so nothing pulls a CUDA build.
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[train,synth,dev,poselib]'
+	$(BIN)/pip install -q -e '.[train,synth,dev,poselib,serve]'
 	touch $(STAMP)
 
 venv: $(STAMP)

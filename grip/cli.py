@@ -27,7 +27,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "build image/fragment pairs and metadata JSONL from RGB-D sequences",
     ),
     ("bench", "pose"): (
-        "grip.pnp_bench",
+        "grip.pnp.bench",
         "benchmark the PnP solvers against OpenCV (and PoseLib if installed)",
     ),
     ("bench", "splat"): (

@@ -11,8 +11,8 @@ import pytest
 
 from grip.geometry import K_7SCENES, invert_pose, make_pose
 from grip.pnp import PnPResult, solve_pnp
-from grip.pnp_backends import poselib_available, poselib_options
-from grip.pnp_bench import (
+from grip.pnp.backends import poselib_available, poselib_options
+from grip.pnp.bench import (
     pose_errors,
     random_rotation,
     roc_auc,
@@ -20,9 +20,9 @@ from grip.pnp_bench import (
     score_shift_for_auc,
     synthetic_correspondences,
 )
-from grip.pnp_p3p import p3p
-from grip.pnp_ransac import draw_samples, msac_costs, prosac_schedule
-from grip.pnp_refine import _Problem, lm_refine, se3_exp
+from grip.pnp.p3p import p3p
+from grip.pnp.ransac import draw_samples, msac_costs, prosac_schedule
+from grip.pnp.refine import _Problem, lm_refine, se3_exp
 
 K = K_7SCENES
 FAST_METHODS = ["score_ransac", "weighted", "opencv"]

@@ -35,10 +35,10 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
-from grip.pnp_backends import poselib_available, poselib_options, solve_opencv, solve_poselib
-from grip.pnp_ransac import score_ransac
-from grip.pnp_refine import reprojection_sq
-from grip.pnp_weighted import weighted_refine
+from grip.pnp.backends import poselib_available, poselib_options, solve_opencv, solve_poselib
+from grip.pnp.ransac import score_ransac
+from grip.pnp.refine import reprojection_sq
+from grip.pnp.weighted import weighted_refine
 
 METHODS = ("score_ransac", "weighted", "opencv", "poselib")
 _ALIASES = {"ransac": "score_ransac"}

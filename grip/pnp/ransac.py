@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from grip.pnp_p3p import p3p
-from grip.pnp_refine import lm_refine, reprojection_sq
+from grip.pnp.p3p import p3p
+from grip.pnp.refine import lm_refine, reprojection_sq
 
 SAMPLE_SIZE = 3
 _BATCHES = (48, 64, 128, 256)

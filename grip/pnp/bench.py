@@ -28,7 +28,7 @@ import numpy as np
 from grip.errors import GripInputError
 from grip.geometry import K_7SCENES, invert_pose, make_pose, quaternion_to_matrix, rotation_angle_deg
 from grip.pnp import solve_pnp
-from grip.pnp_backends import poselib_available
+from grip.pnp.backends import poselib_available
 
 DEFAULT_OUTLIERS = (0.3, 0.6, 0.8, 0.9, 0.95)
 DEFAULT_METHODS = ("score_ransac", "weighted", "opencv", "poselib")

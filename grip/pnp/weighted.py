@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from grip.pnp_refine import RefineInfo, lm_refine, reprojection_sq
+from grip.pnp.refine import RefineInfo, lm_refine, reprojection_sq
 
 
 def confidence_weights(scores: np.ndarray | None, n: int) -> np.ndarray:

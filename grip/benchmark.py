@@ -342,6 +342,340 @@ def _histogram(values: Sequence[float]) -> list[int]:
     return [int(c) for c in counts]
 
 
+@dataclass(frozen=True, eq=False)
+class PrepareSettings:
+    """The validated settings of one :func:`prepare_benchmark` run (``image_stride`` and ``min_overlap``
+    resolved to the values used)."""
+
+    fmt: str
+    frames_per_fragment: int
+    image_stride: int
+    image_offset: int
+    min_overlap: float
+    split_by: str  # as given ("auto" stays "auto": the summary records the request)
+    scene_lists: dict[str, str] | None
+    all_split: str
+    val: bool
+    voxel: float
+    max_points: int | None
+    seed: int
+    fragment_frame: str
+    K: np.ndarray | None
+    max_depth: float
+    overlap_radius: float
+    prefilter: bool
+    workers: int
+
+    def summary(self) -> dict[str, Any]:
+        """The ``settings`` entry of summary.json."""
+        return {
+            "frames_per_fragment": self.frames_per_fragment,
+            "image_stride": self.image_stride,
+            "image_offset": self.image_offset,
+            "min_overlap": self.min_overlap,
+            "voxel": self.voxel,
+            "max_points": self.max_points,
+            "seed": self.seed,
+            "fragment_frame": self.fragment_frame,
+            "max_depth": self.max_depth,
+            "overlap_radius": self.overlap_radius,
+            "split_by": self.split_by,
+            "prefilter": self.prefilter,
+        }
+
+
+def _validate_settings(
+    fmt: str,
+    *,
+    frames_per_fragment: int,
+    image_stride: int | None,
+    image_offset: int,
+    min_overlap: float | None,
+    split_by: str,
+    scene_lists: dict[str, str] | None,
+    all_split: str,
+    val: bool,
+    voxel: float,
+    max_points: int | None,
+    seed: int,
+    fragment_frame: str,
+    K: np.ndarray | None,
+    max_depth: float,
+    overlap_radius: float,
+    prefilter: bool,
+    workers: int,
+) -> PrepareSettings:
+    """:class:`PrepareSettings` from :func:`prepare_benchmark`'s keywords; GripInputError names a bad one."""
+    if fmt not in datasets.FORMATS:
+        raise GripInputError("format", f"unknown format {fmt!r}; choose one of {', '.join(datasets.FORMATS)}")
+    if frames_per_fragment < 1:
+        raise GripInputError("frames_per_fragment", f"must be >= 1, got {frames_per_fragment}")
+    stride = frames_per_fragment if image_stride is None else int(image_stride)
+    if stride < 1 or image_offset < 0:
+        raise GripInputError(
+            "image_stride", f"need image_stride >= 1 and image_offset >= 0, got {stride}, {image_offset}"
+        )
+    thr = DEFAULT_MIN_OVERLAP[fmt] if min_overlap is None else float(min_overlap)
+    if not 0.0 <= thr <= 1.0:
+        raise GripInputError("min_overlap", f"must lie in [0, 1], got {thr}")
+    if max_points is not None and max_points < 1:
+        raise GripInputError("max_points", f"must be >= 1, got {max_points}")
+    if fragment_frame not in FRAGMENT_FRAMES:
+        raise GripInputError("fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {fragment_frame!r}")
+    return PrepareSettings(
+        fmt=fmt,
+        frames_per_fragment=frames_per_fragment,
+        image_stride=stride,
+        image_offset=image_offset,
+        min_overlap=thr,
+        split_by=split_by,
+        scene_lists=scene_lists,
+        all_split=all_split,
+        val=val,
+        voxel=voxel,
+        max_points=max_points,
+        seed=seed,
+        fragment_frame=fragment_frame,
+        K=K,
+        max_depth=max_depth,
+        overlap_radius=overlap_radius,
+        prefilter=prefilter,
+        workers=workers,
+    )
+
+
+def _clear_output(bench: Path, overwrite: bool) -> None:
+    """Refuse (or, with ``overwrite``, remove) a benchmark already in ``bench``."""
+    if not ((bench / "metadata").exists() or (bench / "summary.json").exists()):
+        return
+    if not overwrite:
+        raise GripInputError(
+            str(bench),
+            "already holds a benchmark (metadata/ or summary.json); pass --overwrite to rebuild it",
+        )
+    for sub in ("fragments", "images", "metadata"):
+        if (bench / sub).is_dir():
+            shutil.rmtree(bench / sub)
+    (bench / "summary.json").unlink(missing_ok=True)
+
+
+@dataclass(frozen=True, eq=False)
+class _Group:
+    """The sequences of one scene in one split: its images pair with its fragments."""
+
+    scene: datasets.Scene
+    split: str
+    sequences: list[datasets.RGBDSequence]
+
+
+def _fragment_starts(seq: datasets.RGBDSequence, frames_per_fragment: int) -> range:
+    return range(0, len(seq) - frames_per_fragment + 1, frames_per_fragment)
+
+
+def _group_sequences(
+    scenes: Sequence[datasets.Scene], assignment: dict[tuple[str, str], str], frames_per_fragment: int
+) -> tuple[list[_Group], int, list[str]]:
+    """The work list: (scene, split) groups in scene then split order, the number of fragments they will
+    give, and a note naming the sequences too short for one fragment (if any)."""
+    groups: list[_Group] = []
+    for sc in scenes:
+        for split in SPLITS:
+            seqs = [s for s in sc.sequences if assignment.get((sc.name, s.name)) == split]
+            if seqs:
+                groups.append(_Group(sc, split, seqs))
+    n_fragments = sum(len(_fragment_starts(s, frames_per_fragment)) for g in groups for s in g.sequences)
+    short = [
+        f"{g.scene.name}/{s.name} ({len(s)} frames)"
+        for g in groups
+        for s in g.sequences
+        if len(s) < frames_per_fragment
+    ]
+    notes = []
+    if short:
+        notes.append(
+            f"sequences shorter than {frames_per_fragment} frames give no fragment: {', '.join(short)}"
+        )
+    return groups, n_fragments, notes
+
+
+def _sample_images(group: _Group, settings: PrepareSettings) -> list[_Image]:
+    """Every ``image_stride``-th frame of the group's sequences from ``image_offset``, with the (sub-sampled
+    when prefiltering) back-projection of its depth."""
+    images: list[_Image] = []
+    for seq in group.sequences:
+        for ref in seq.frames[settings.image_offset :: settings.image_stride]:
+            depth = _image_depth(ref)
+            pts = fusion.strided_backprojection(depth, ref.K, PREFILTER_STRIDE if settings.prefilter else 1)
+            images.append(_Image(ref, pts, geometry.invert_pose(ref.T_world_from_camera)))
+    return images
+
+
+@dataclass(frozen=True, eq=False)
+class _Fragment:
+    """A fused fragment as stored in BENCH: its points in the storage frame and where they lie."""
+
+    key: str  # scene/sequence/start
+    sequence: str
+    frames: list[datasets.FrameRef]
+    points: np.ndarray  # (N,3) float32, storage frame
+    T_world_from_cloud: np.ndarray  # (4,4) storage frame -> the sequence's world frame
+    rel: Path  # fragments/<scene>/<sequence>_<start>.npy
+    tree: cKDTree
+
+
+def _build_fragment(
+    scene: str, seq: datasets.RGBDSequence, start: int, settings: PrepareSettings, bench: Path
+) -> _Fragment | None:
+    """Fuse ``frames_per_fragment`` frames of ``seq`` from ``start``, draw the ``max_points`` subset, move the
+    points into the storage frame and write the .npy; None when no frame has valid depth."""
+    frames = seq.frames[start : start + settings.frames_per_fragment]
+    pts, T_world_from_frag = fusion.fuse_frames(frames, settings.voxel)
+    key = f"{scene}/{seq.name}/{start}"
+    if len(pts) == 0:
+        return None
+    rng = _fragment_rng(settings.seed, key)  # the subset first, then the storage offset
+    if settings.max_points is not None and len(pts) > settings.max_points:
+        pts = pts[np.sort(rng.choice(len(pts), size=settings.max_points, replace=False))]
+    T_store_from_frag = storage_from_fragment(T_world_from_frag, settings.fragment_frame, rng)
+    pts = geometry.transform_points(T_store_from_frag, pts).astype(np.float32)
+    T_world_from_store = T_world_from_frag @ geometry.invert_pose(T_store_from_frag)
+    rel = Path("fragments") / _safe(scene) / f"{_safe(seq.name)}_{start:06d}.npy"
+    (bench / rel).parent.mkdir(parents=True, exist_ok=True)
+    np.save(bench / rel, np.ascontiguousarray(pts, dtype=np.float32), allow_pickle=False)
+    return _Fragment(key, seq.name, frames, pts, T_world_from_store, rel, cKDTree(pts.astype(np.float64)))
+
+
+def _pair_record(
+    scene: str, img: _Image, frag: _Fragment, settings: PrepareSettings, bench: Path
+) -> dict[str, Any] | None:
+    """The metadata row of (image, fragment), or None when their overlap is below ``min_overlap`` (or 0).
+    A kept pair's image is copied into BENCH (once)."""
+    T_cam_from_frag = img.T_camera_from_world @ frag.T_world_from_cloud
+    T_frag_from_cam = geometry.invert_pose(T_cam_from_frag)
+    thr, radius, workers = settings.min_overlap, settings.overlap_radius, settings.workers
+    if settings.prefilter:
+        est = fusion.overlap_from_points(img.coarse_pts, frag.tree, T_frag_from_cam, radius, workers)
+        if est < thr - PREFILTER_MARGIN:
+            return None
+        depth = _image_depth(img.ref)
+        full = fusion.strided_backprojection(depth, img.ref.K, 1)
+    else:
+        depth = None
+        full = img.coarse_pts
+    ov = fusion.overlap_from_points(full, frag.tree, T_frag_from_cam, radius, workers)
+    if ov < thr or ov == 0.0:
+        return None
+    _copy_image(img, bench)
+    if depth is None:
+        depth = _image_depth(img.ref)
+    err, _, _ = fusion.projection_depth_error(frag.points, T_cam_from_frag, img.ref.K, depth)
+    return {
+        "scene": scene,
+        "sequence": img.ref.sequence,
+        "image": img.color_rel,
+        "depth": img.depth_rel,
+        "depth_scale": 1000.0,
+        "cloud": frag.rel.as_posix(),
+        "K": np.asarray(img.ref.K, dtype=np.float64).tolist(),
+        "T_camera_from_cloud": T_cam_from_frag.tolist(),
+        "overlap": round(ov, 6),
+        "image_frame": img.ref.name,
+        "cloud_sequence": frag.sequence,
+        "cloud_frames": [frag.frames[0].name, frag.frames[-1].name],
+        "cloud_points": int(len(frag.points)),
+        "depth_error": round(err, 5) if math.isfinite(err) else None,
+    }
+
+
+@dataclass
+class _Tally:
+    """What the pairing loop collects, per split."""
+
+    notes: list[str]
+    pairs: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: {s: [] for s in SPLITS})
+    fragments: dict[str, int] = field(default_factory=lambda: {s: 0 for s in SPLITS})
+    identity_hits: dict[str, int] = field(default_factory=lambda: {s: 0 for s in SPLITS})
+    images: dict[str, set[str]] = field(default_factory=lambda: {s: set() for s in SPLITS})
+    candidates: int = 0
+
+
+def _pair_group(group: _Group, settings: PrepareSettings, bench: Path, tally: _Tally, bar: Any) -> None:
+    """Every fragment of the group against every sampled image of the group."""
+    scene, split = group.scene.name, group.split
+    images = _sample_images(group, settings)
+    for seq in group.sequences:
+        for start in _fragment_starts(seq, settings.frames_per_fragment):
+            frag = _build_fragment(scene, seq, start, settings, bench)
+            if frag is None:
+                tally.notes.append(f"fragment {scene}/{seq.name}/{start} has no valid depth: skipped")
+                bar.update(1)
+                continue
+            tally.fragments[split] += 1
+            for img in images:
+                tally.candidates += 1
+                row = _pair_record(scene, img, frag, settings, bench)
+                if row is None:
+                    continue
+                tally.images[split].add(img.color_rel)
+                tally.pairs[split].append(row)
+                tally.identity_hits[split] += identity_registered(
+                    frag.points, np.asarray(row["T_camera_from_cloud"])
+                )
+            bar.update(1)
+
+
+def _write_metadata(bench: Path, pairs: dict[str, list[dict[str, Any]]]) -> dict[str, list[dict[str, Any]]]:
+    """BENCH/metadata/<split>.jsonl, rows sorted by (scene, sequence, image, cloud); returns those rows."""
+    out = {}
+    for split in SPLITS:
+        rows = sorted(pairs[split], key=lambda r: (r["scene"], r["sequence"], r["image"], r["cloud"]))
+        with open(bench / "metadata" / f"{split}.jsonl", "w") as fh:
+            for r in rows:
+                fh.write(json.dumps(r) + "\n")
+        out[split] = rows
+    return out
+
+
+def _build_summary(
+    settings: PrepareSettings,
+    root: str | Path,
+    assignment: dict[tuple[str, str], str],
+    rows: dict[str, list[dict[str, Any]]],
+    tally: _Tally,
+    seconds: float,
+) -> dict[str, Any]:
+    """summary.json: settings, notes, per-split counts, depth error, the identity pose's RR, histogram."""
+    summary: dict[str, Any] = {
+        "format": settings.fmt,
+        "root": str(Path(root).resolve()),
+        "settings": settings.summary(),
+        "notes": tally.notes,
+        "splits": {},
+        "overlap_histogram": {"edges": list(HIST_EDGES)},
+        "candidates": tally.candidates,
+        "seconds": round(seconds, 2),
+    }
+    for split in SPLITS:
+        split_rows = rows[split]
+        per_scene: dict[str, int] = {}
+        for r in split_rows:
+            per_scene[r["scene"]] = per_scene.get(r["scene"], 0) + 1
+        seqs = sorted(f"{a}/{b}" for (a, b), s in assignment.items() if s == split)
+        errs = [r["depth_error"] for r in split_rows if r["depth_error"] is not None]
+        hits = tally.identity_hits[split]
+        summary["splits"][split] = {
+            "pairs": len(split_rows),
+            "scenes": per_scene,
+            "fragments": tally.fragments[split],
+            "images": len(tally.images[split]),
+            "sequences": seqs,
+            "depth_error_median": float(np.median(errs)) if errs else None,
+            "identity_rr": round(100.0 * hits / len(split_rows), 2) if split_rows else None,
+        }
+        summary["overlap_histogram"][split] = _histogram([r["overlap"] for r in split_rows])
+    return summary
+
+
 def prepare_benchmark(
     fmt: str,
     root: str | Path,
@@ -367,35 +701,34 @@ def prepare_benchmark(
     overwrite: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Build the benchmark under ``out`` (see the module docstring); returns the summary (= summary.json)."""
+    """Build the benchmark under ``out`` (see the module docstring); returns the summary (= summary.json).
+
+    The steps: ``_validate_settings``; clear ``out``; open the dataset and :func:`assign_splits`;
+    ``_group_sequences``; per group, ``_build_fragment`` and ``_pair_record`` against the sampled
+    images; ``_write_metadata``; ``_build_summary`` -> summary.json."""
     t_start = time.perf_counter()
-    if fmt not in datasets.FORMATS:
-        raise GripInputError("format", f"unknown format {fmt!r}; choose one of {', '.join(datasets.FORMATS)}")
-    if frames_per_fragment < 1:
-        raise GripInputError("frames_per_fragment", f"must be >= 1, got {frames_per_fragment}")
-    stride = frames_per_fragment if image_stride is None else int(image_stride)
-    if stride < 1 or image_offset < 0:
-        raise GripInputError(
-            "image_stride", f"need image_stride >= 1 and image_offset >= 0, got {stride}, {image_offset}"
-        )
-    thr = DEFAULT_MIN_OVERLAP[fmt] if min_overlap is None else float(min_overlap)
-    if not 0.0 <= thr <= 1.0:
-        raise GripInputError("min_overlap", f"must lie in [0, 1], got {thr}")
-    if max_points is not None and max_points < 1:
-        raise GripInputError("max_points", f"must be >= 1, got {max_points}")
-    if fragment_frame not in FRAGMENT_FRAMES:
-        raise GripInputError("fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {fragment_frame!r}")
+    settings = _validate_settings(
+        fmt,
+        frames_per_fragment=frames_per_fragment,
+        image_stride=image_stride,
+        image_offset=image_offset,
+        min_overlap=min_overlap,
+        split_by=split_by,
+        scene_lists=scene_lists,
+        all_split=all_split,
+        val=val,
+        voxel=voxel,
+        max_points=max_points,
+        seed=seed,
+        fragment_frame=fragment_frame,
+        K=K,
+        max_depth=max_depth,
+        overlap_radius=overlap_radius,
+        prefilter=prefilter,
+        workers=workers,
+    )
     bench = Path(out)
-    if (bench / "metadata").exists() or (bench / "summary.json").exists():
-        if not overwrite:
-            raise GripInputError(
-                str(bench),
-                "already holds a benchmark (metadata/ or summary.json); pass --overwrite to rebuild it",
-            )
-        for sub in ("fragments", "images", "metadata"):
-            if (bench / sub).is_dir():
-                shutil.rmtree(bench / sub)
-        (bench / "summary.json").unlink(missing_ok=True)
+    _clear_output(bench, overwrite)
 
     scenes = datasets.open_dataset(fmt, root, K=K, max_depth=max_depth)
     assignment, notes = assign_splits(
@@ -405,159 +738,18 @@ def prepare_benchmark(
         notes.extend(f"scene {sc.name}: {n}" for n in sc.notes)
     if not assignment:
         raise GripInputError(str(root), "no sequence was assigned to any split")
-
-    # the work list: (scene, split) groups with their sequences
-    groups: list[tuple[datasets.Scene, str, list[datasets.RGBDSequence]]] = []
-    n_fragments_total = 0
-    for sc in scenes:
-        for split in SPLITS:
-            seqs = [s for s in sc.sequences if assignment.get((sc.name, s.name)) == split]
-            if seqs:
-                groups.append((sc, split, seqs))
-                n_fragments_total += sum(
-                    max(0, (len(s) - frames_per_fragment) // frames_per_fragment + 1)
-                    for s in seqs
-                    if len(s) >= frames_per_fragment
-                )
-    short = [
-        f"{sc.name}/{s.name} ({len(s)} frames)"
-        for sc, _, seqs in groups
-        for s in seqs
-        if len(s) < frames_per_fragment
-    ]
-    if short:
-        notes.append(
-            f"sequences shorter than {frames_per_fragment} frames give no fragment: {', '.join(short)}"
-        )
+    groups, n_fragments, short_notes = _group_sequences(scenes, assignment, frames_per_fragment)
+    tally = _Tally(notes + short_notes)
 
     from tqdm import tqdm
 
-    bar = tqdm(total=n_fragments_total, desc="fragments", unit="frag", disable=not progress, file=sys.stderr)
-    pairs: dict[str, list[dict[str, Any]]] = {s: [] for s in SPLITS}
-    frag_count = {s: 0 for s in SPLITS}
-    identity_hits = {s: 0 for s in SPLITS}
-    image_sets: dict[str, set[str]] = {s: set() for s in SPLITS}
-    candidates = 0
     (bench / "metadata").mkdir(parents=True, exist_ok=True)
-    for sc, split, seqs in groups:
-        images: list[_Image] = []
-        for seq in seqs:
-            for ref in seq.frames[image_offset::stride]:
-                depth = _image_depth(ref)
-                pts = fusion.strided_backprojection(depth, ref.K, PREFILTER_STRIDE if prefilter else 1)
-                images.append(_Image(ref, pts, geometry.invert_pose(ref.T_world_from_camera)))
-        for seq in seqs:
-            for start in range(0, len(seq) - frames_per_fragment + 1, frames_per_fragment):
-                frames = seq.frames[start : start + frames_per_fragment]
-                pts, T_world_from_frag = fusion.fuse_frames(frames, voxel)
-                key = f"{sc.name}/{seq.name}/{start}"
-                if len(pts) == 0:
-                    notes.append(f"fragment {key} has no valid depth: skipped")
-                    bar.update(1)
-                    continue
-                rng = _fragment_rng(seed, key)
-                if max_points is not None and len(pts) > max_points:
-                    pts = pts[np.sort(rng.choice(len(pts), size=max_points, replace=False))]
-                T_store_from_frag = storage_from_fragment(T_world_from_frag, fragment_frame, rng)
-                pts = geometry.transform_points(T_store_from_frag, pts).astype(np.float32)
-                T_world_from_frag = T_world_from_frag @ geometry.invert_pose(T_store_from_frag)
-                frag_rel = Path("fragments") / _safe(sc.name) / f"{_safe(seq.name)}_{start:06d}.npy"
-                (bench / frag_rel).parent.mkdir(parents=True, exist_ok=True)
-                np.save(bench / frag_rel, np.ascontiguousarray(pts, dtype=np.float32), allow_pickle=False)
-                frag_count[split] += 1
-                tree = cKDTree(pts.astype(np.float64))
-                for img in images:
-                    candidates += 1
-                    T_cam_from_frag = img.T_camera_from_world @ T_world_from_frag
-                    T_frag_from_cam = geometry.invert_pose(T_cam_from_frag)
-                    if prefilter:
-                        est = fusion.overlap_from_points(
-                            img.coarse_pts, tree, T_frag_from_cam, overlap_radius, workers
-                        )
-                        if est < thr - PREFILTER_MARGIN:
-                            continue
-                        depth = _image_depth(img.ref)
-                        full = fusion.strided_backprojection(depth, img.ref.K, 1)
-                    else:
-                        depth = None
-                        full = img.coarse_pts
-                    ov = fusion.overlap_from_points(full, tree, T_frag_from_cam, overlap_radius, workers)
-                    if ov < thr or ov == 0.0:
-                        continue
-                    _copy_image(img, bench)
-                    image_sets[split].add(img.color_rel)
-                    if depth is None:
-                        depth = _image_depth(img.ref)
-                    err, _, _ = fusion.projection_depth_error(pts, T_cam_from_frag, img.ref.K, depth)
-                    pairs[split].append(
-                        {
-                            "scene": sc.name,
-                            "sequence": img.ref.sequence,
-                            "image": img.color_rel,
-                            "depth": img.depth_rel,
-                            "depth_scale": 1000.0,
-                            "cloud": frag_rel.as_posix(),
-                            "K": np.asarray(img.ref.K, dtype=np.float64).tolist(),
-                            "T_camera_from_cloud": T_cam_from_frag.tolist(),
-                            "overlap": round(ov, 6),
-                            "image_frame": img.ref.name,
-                            "cloud_sequence": seq.name,
-                            "cloud_frames": [frames[0].name, frames[-1].name],
-                            "cloud_points": int(len(pts)),
-                            "depth_error": round(err, 5) if math.isfinite(err) else None,
-                        }
-                    )
-                    identity_hits[split] += identity_registered(pts, T_cam_from_frag)
-                bar.update(1)
-    bar.close()
+    with tqdm(total=n_fragments, desc="fragments", unit="frag", disable=not progress, file=sys.stderr) as bar:
+        for group in groups:
+            _pair_group(group, settings, bench, tally, bar)
 
-    for split in SPLITS:
-        rows = sorted(pairs[split], key=lambda r: (r["scene"], r["sequence"], r["image"], r["cloud"]))
-        with open(bench / "metadata" / f"{split}.jsonl", "w") as fh:
-            for r in rows:
-                fh.write(json.dumps(r) + "\n")
-        pairs[split] = rows
-
-    summary: dict[str, Any] = {
-        "format": fmt,
-        "root": str(Path(root).resolve()),
-        "settings": {
-            "frames_per_fragment": frames_per_fragment,
-            "image_stride": stride,
-            "image_offset": image_offset,
-            "min_overlap": thr,
-            "voxel": voxel,
-            "max_points": max_points,
-            "seed": seed,
-            "fragment_frame": fragment_frame,
-            "max_depth": max_depth,
-            "overlap_radius": overlap_radius,
-            "split_by": split_by,
-            "prefilter": prefilter,
-        },
-        "notes": notes,
-        "splits": {},
-        "overlap_histogram": {"edges": list(HIST_EDGES)},
-        "candidates": candidates,
-        "seconds": round(time.perf_counter() - t_start, 2),
-    }
-    for split in SPLITS:
-        rows = pairs[split]
-        per_scene: dict[str, int] = {}
-        for r in rows:
-            per_scene[r["scene"]] = per_scene.get(r["scene"], 0) + 1
-        seqs = sorted(f"{a}/{b}" for (a, b), s in assignment.items() if s == split)
-        errs = [r["depth_error"] for r in rows if r["depth_error"] is not None]
-        summary["splits"][split] = {
-            "pairs": len(rows),
-            "scenes": per_scene,
-            "fragments": frag_count[split],
-            "images": len(image_sets[split]),
-            "sequences": seqs,
-            "depth_error_median": float(np.median(errs)) if errs else None,
-            "identity_rr": round(100.0 * identity_hits[split] / len(rows), 2) if rows else None,
-        }
-        summary["overlap_histogram"][split] = _histogram([r["overlap"] for r in rows])
+    rows = _write_metadata(bench, tally.pairs)
+    summary = _build_summary(settings, root, assignment, rows, tally, time.perf_counter() - t_start)
     (bench / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -52,6 +52,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "grip.commands_register",
         "register an image with a point cloud: pose and 2D-3D correspondences (JSON)",
     ),
+    ("serve",): (
+        "grip.commands_serve",
+        "run the HTTP registration service (POST /register; needs the serve extra)",
+    ),
 }
 
 

@@ -1,0 +1,147 @@
+"""Request fields and response bodies of the HTTP API (DESIGN §5), as pydantic models: the form fields'
+JSON is validated with them and OpenAPI (/docs) shows them with examples."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Matrix4 = Annotated[list[Annotated[list[Number], Field(min_length=4, max_length=4)]],
+                    Field(min_length=4, max_length=4)]  # fmt: skip
+
+
+class Intrinsics(BaseModel):
+    """The ``intrinsics`` form field: pinhole intrinsics of the image as uploaded (pixels)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"example": {"fx": 570.3, "fy": 570.3,
+                              "cx": 320.0, "cy": 240.0}})  # fmt: skip
+    fx: Number = Field(gt=0)
+    fy: Number = Field(gt=0)
+    cx: Number
+    cy: Number
+
+
+class Options(BaseModel):
+    """The optional ``options`` form field."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"example": {"solver": "ransac", "seed": 0,
+                              "return_correspondences": True, "max_correspondences": 500}})  # fmt: skip
+    solver: Literal["ransac", "weighted"] | None = Field(None, description="final PnP (default: the model's)")
+    seed: int = Field(0, ge=0, le=2**32 - 1, strict=True, description="PnP seed: same seed, same answer")
+    return_correspondences: bool = Field(True, strict=True)
+    max_correspondences: int | None = Field(
+        None, ge=0, strict=True, description="at most this many, best first"
+    )
+
+
+class InitialPose(BaseModel):
+    """The optional ``initial_pose`` form field: a JSON 4x4 list (``T_camera_from_cloud``)."""
+
+    T: Matrix4
+
+
+# ----------------------------------------------------------------------------- responses (documentation)
+class Pose(BaseModel):
+    T_camera_from_cloud: list[list[float]]
+    rotation: list[list[float]]
+    translation: list[float]
+    quaternion_wxyz: list[float]
+
+
+class CorrespondencesOut(BaseModel):
+    pixels: list[list[float]] = Field(description="(u, v) image pixels, best first")
+    points: list[list[float]] = Field(description="(x, y, z) cloud points")
+    scores: list[float]
+    inlier: list[bool]
+
+
+class Stage1Out(BaseModel):
+    pose: Pose | None
+    num_correspondences: int
+    num_inliers: int
+
+
+class ModelInfo(BaseModel):
+    model_config = ConfigDict(extra="allow", protected_namespaces=())
+    name: str
+    version: Any = None
+    sha256: str | None = None
+    stage: int | None = None
+
+
+_POSE_EXAMPLE = {
+    "T_camera_from_cloud": [[1, 0, 0, 0.1], [0, 1, 0, 0.0], [0, 0, 1, 0.2], [0, 0, 0, 1]],
+    "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+    "translation": [0.1, 0.0, 0.2],
+    "quaternion_wxyz": [1, 0, 0, 0],
+}
+REGISTER_EXAMPLE = {
+    "success": True,
+    "pose": _POSE_EXAMPLE,
+    "num_correspondences": 2,
+    "num_inliers": 2,
+    "inlier_ratio": 1.0,
+    "correspondences": {
+        "pixels": [[100.5, 80.0], [200.0, 150.5]],
+        "points": [[0.1, 0.2, 2.0], [0.5, 0.4, 2.1]],
+        "scores": [0.93, 0.88],
+        "inlier": [True, True],
+    },  # fmt: skip
+    "stage1": {"pose": _POSE_EXAMPLE, "num_correspondences": 2, "num_inliers": 2},
+    "timings_ms": {
+        "decode": 6.1,
+        "preprocess": 127.7,
+        "stage1": 224.6,
+        "splat": 21.0,
+        "stage2": 117.5,
+        "pose": 6.4,
+        "total": 564.4,
+    },  # fmt: skip
+    "model": {"name": "stage2-cpu-small", "version": 1, "sha256": "3f2a...", "stage": 2},
+}
+
+
+class RegisterResponse(BaseModel):
+    """200 of ``POST /register``; ``success`` false comes with a ``reason`` and ``pose`` null."""
+
+    model_config = ConfigDict(json_schema_extra={"example": REGISTER_EXAMPLE})
+    success: bool
+    reason: str | None = Field(None, description="why no pose was accepted (only when success is false)")
+    pose: Pose | None
+    num_correspondences: int
+    num_inliers: int
+    inlier_ratio: float
+    correspondences: CorrespondencesOut | None = Field(
+        None, description="absent with return_correspondences false"
+    )
+    stage1: Stage1Out | None = Field(description="stage 1's pose (T0); null with an initial_pose")
+    timings_ms: dict[str, float | None]
+    model: ModelInfo
+
+
+class ErrorDetail(BaseModel):
+    code: str
+    message: str
+
+
+class ErrorResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"example": {"error": {"code": "invalid_input",
+                              "message": "cloud [values]: 1 point(s) contain NaN or inf"}}})  # fmt: skip
+    error: ErrorDetail
+
+
+class VersionResponse(BaseModel):
+    model_config = ConfigDict(protected_namespaces=())
+    model: ModelInfo
+    package: dict[str, str]
+    bundle_format_version: int
+
+
+class Health(BaseModel):
+    status: Literal["ok", "loading", "failed"]
+    detail: str | None = None
+
+
+Solver = Literal["ransac", "weighted"]

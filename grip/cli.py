@@ -15,6 +15,9 @@ import sys
 
 from grip.errors import GripError
 
+# the project's own top-level packages: a module of these that is missing is never "a missing extra"
+PROJECT_PACKAGES = ("grip", "model", "export", "service", "tools")
+
 # (command words) -> (module, one-line help)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
     ("data", "synth"): ("grip.synth.command", "render synthetic indoor RGB-D sequences (7-Scenes layout)"),
@@ -83,6 +86,20 @@ def _resolve(argv: list[str]) -> tuple[tuple[str, ...], list[str]] | None:
     return None
 
 
+def _missing_package(words: tuple[str, ...], exc: ModuleNotFoundError) -> int:
+    """Report a third-party package a command needs (an optional extra's: torch, fastapi, ...) by name;
+    a module of the project itself that cannot be found is a bug, not a missing feature: re-raised."""
+    top = (exc.name or "").partition(".")[0]
+    if not top or top in PROJECT_PACKAGES:
+        raise exc
+    print(
+        f"grip {' '.join(words)}: needs the missing package {top!r} "
+        f"(install the project's extras, e.g. pip install -e '.[train]')",
+        file=sys.stderr,
+    )
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -107,17 +124,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        print(
-            f"grip {' '.join(words)}: needs the missing package {exc.name!r} "
-            f"(install the project's extras, e.g. pip install -e '.[train]')",
-            file=sys.stderr,
-        )
-        return 2
+        return _missing_package(words, exc)
     parser = argparse.ArgumentParser(prog=f"grip {' '.join(words)}", description=help_)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
         return int(module.run(args) or 0)
+    except ModuleNotFoundError as exc:  # a command's lazy import of an extra's package (torch, ...)
+        return _missing_package(words, exc)
     except GripError as exc:
         print(f"grip {' '.join(words)}: error: {exc}", file=sys.stderr)
         return 2

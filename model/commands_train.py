@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -47,39 +46,48 @@ def train_overrides(cfg: ModelConfig, args: argparse.Namespace) -> ModelConfig:
     return cfg.replace(train=dataclasses.replace(cfg.train, **changes)) if changes else cfg
 
 
-def run(args: argparse.Namespace) -> int:
-    import torch
+def resolve_config(args: argparse.Namespace) -> ModelConfig:
+    """The run's config, for both stages: ``--config``, else (``--resume``) the resolved config the run
+    folder's last checkpoint card holds; then ``--max-hours`` / ``--epochs``."""
+    from model.config import config_from_dict, load_config
 
-    from model.config import load_config
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.init_partial and (args.stage == 2 or not args.init):
-        raise GripInputError("--init-partial", "applies to --init of a stage-1 run")
-    if args.stage == 2:
-        try:
-            stage2 = importlib.import_module("model.train_stage2")
-        except ModuleNotFoundError as exc:
-            raise GripInputError("--stage", "stage-2 training is not available in this build") from exc
-        return int(stage2.run(args) or 0)
-    if args.config is None and not args.resume:
-        raise GripInputError("--config", "a config is required (unless --resume)")
-    cfg = load_config(args.config) if args.config is not None else None
-    from model.train import train_stage1
-
-    if cfg is None:  # --resume without --config: the run folder has the resolved config
-        from model.config import config_from_dict
-
-        card = args.out / "last.json"
+    if args.config is not None:
+        cfg = load_config(args.config)
+    elif args.resume:
+        card = Path(args.out) / "last.json"
         if not card.is_file():
             raise GripInputError(
                 str(card), "--resume: no last checkpoint in the run folder", code="not_found"
             )
         cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
-    cfg = train_overrides(cfg, args)
-    summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
-                           init_partial=args.init_partial,
-                           max_steps=args.max_steps,
-                           quiet=args.quiet)  # fmt: skip
+    else:
+        raise GripInputError("--config", "a config is required (unless --resume)")
+    return train_overrides(cfg, args)
+
+
+def run(args: argparse.Namespace) -> int:
+    # a missing package of the train extra (torch, ...) raises ModuleNotFoundError here, which grip.cli
+    # reports by name; a missing module of the project itself is a bug and surfaces as it is
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.init_partial and (args.stage == 2 or not args.init):
+        raise GripInputError("--init-partial", "applies to --init of a stage-1 run")
+    cfg = resolve_config(args)
+    if args.stage == 2:
+        from model.train_stage2 import train_stage2
+
+        summary = train_stage2(
+            cfg, args.bench, args.out, stage1=args.init, resume=args.resume, max_steps=args.max_steps,
+            quiet=args.quiet,
+        )  # fmt: skip
+    else:
+        from model.train import train_stage1
+
+        summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
+                               init_partial=args.init_partial,
+                               max_steps=args.max_steps,
+                               quiet=args.quiet)  # fmt: skip
     print(json.dumps(summary, indent=1))
     return 0

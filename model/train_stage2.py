@@ -20,7 +20,6 @@ grip-checkpoint-v1 format of model.train, holding the whole :class:`model.stage2
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -35,8 +34,7 @@ from torch import Tensor, nn
 from grip import geometry, metrics
 from grip.errors import GripInputError
 from model import losses
-from model.commands_train import train_overrides
-from model.config import ModelConfig, Stage2Config, config_from_dict, load_config
+from model.config import ModelConfig, Stage2Config
 from model.data import PairDataset, Sample
 from model.inference import load_checkpoint, register_sample, torch_inputs
 from model.inference_stage2 import evaluate_sample_stage2, perturbed_sample_pose
@@ -278,28 +276,3 @@ def train_stage2(
         desc="stage 2 epoch",
     )  # fmt: skip
     return run_training(stage, cfg, out, train_set, state, resume=resume, max_steps=max_steps, quiet=quiet)
-
-
-def run(args: argparse.Namespace) -> int:
-    """``grip train --stage 2`` (model.commands_train): --config, --bench, --out, --init RUN1, --resume,
-    --max-steps, --max-hours, --epochs, --threads, --quiet."""
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.config is not None:
-        cfg = load_config(args.config)
-    elif args.resume:
-        card = Path(args.out) / "last.json"
-        if not card.is_file():
-            raise GripInputError(
-                str(card), "--resume: no last checkpoint in the run folder", code="not_found"
-            )
-        cfg = config_from_dict(json.loads(card.read_text())["config"], str(card))
-    else:
-        raise GripInputError("--config", "a config is required (unless --resume)")
-    cfg = train_overrides(cfg, args)
-    summary = train_stage2(
-        cfg, args.bench, args.out, stage1=args.init, resume=args.resume, max_steps=args.max_steps,
-        quiet=args.quiet,
-    )  # fmt: skip
-    print(json.dumps(summary, indent=1))
-    return 0

@@ -42,7 +42,6 @@ def main(argv: list[str] | None = None) -> int:
     from model.config import load_config
     from model.data import PairDataset, coarse_overlaps_of, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result, torch_inputs
-    from model.match_check import fine_stats
     from model.train import (
         Stage1Training,
         calibrate,
@@ -51,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         stage1_param_groups,
         target_tensors,
     )
+    from tools.match_check import fine_stats
 
     cfg = load_config(args.config)
     if args.stage == 1:

@@ -6,7 +6,7 @@ PnP-RANSAC, as ``grip eval``) and scored with ``grip.metrics`` (IR, FMR, RR at 1
         --grid coarse_k=1,3 fine_min_similarity=0.3,0.5,0.7 max_correspondences=256,1024,2048
 
 Select on val, then run the chosen setting once on test (a grid of single values) and publish it with
-``python -m model.publish ... --matching KEY=VALUE``. ``--json`` writes every row.
+``python -m tools.publish ... --matching KEY=VALUE``. ``--json`` writes every row.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``grip export --checkpoint CKPT --out BUNDLE``: a checkpoint (stage 1 or 2) -> an ONNX bundle
 (grip.bundle describes the format; the engine is grip.engine.Registrar).
 
-The graphs are traced on a toy pair at the model's input size (model.toydata), checked with
+The graphs are traced on a toy pair at the model's input size (tools.toydata), checked with
 ``onnx.checker``, and compared with the torch modules on that pair (:func:`parity`: max relative error
 per output, printed and kept in the manifest under ``export_check``).
 """
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
 def example_pair(cfg: Any) -> tuple[Sample, np.ndarray]:
     """(sample, T_camera_from_cloud) of the toy pair the graphs are traced on, at the model input size."""
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     h, w = cfg.image.input_height, cfg.image.input_width
     rgb, _, cloud, K, T = toy_pair(h, w, seed=0)

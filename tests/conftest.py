@@ -36,7 +36,7 @@ def cfg():
 def sample(cfg):
     """A training sample (with targets) of toy pair 0 at 128x160 under the tiny config."""
     from model.data import prepare_sample
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
     return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
@@ -67,8 +67,8 @@ def assert_overfits():
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """A toy benchmark (model.toydata) with 2 train, 1 val and 2 test pairs at 128x160."""
-    from model.toydata import write_toy_bench
+    """A toy benchmark (tools.toydata) with 2 train, 1 val and 2 test pairs at 128x160."""
+    from tools.toydata import write_toy_bench
 
     return write_toy_bench(tmp_path_factory.mktemp("bench"), {"train": 2, "val": 1, "test": 2}, 128, 160)
 

@@ -96,7 +96,7 @@ def test_stage1_checkpoint_exports_a_stage1_only_bundle(bundles, pair):
 
 def _another_sample(cfg):
     from model.inference import sample_from_arrays
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     rgb, _, cloud, K, T = toy_pair(128, 160, seed=5)
     return sample_from_arrays(rgb, cloud[::2], K, cfg), T

@@ -53,7 +53,7 @@ def test_fresh_export_of_the_committed_checkpoint_matches_the_shipped_bundle(tmp
     pytest.importorskip("onnxscript")
     from export.bundle import _packages, example_pair, export_bundle, parity
     from model.inference_stage2 import load_any_checkpoint
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())
@@ -83,7 +83,7 @@ def test_committed_model_torch_vs_shipped_bundle(initial_pose):
     torch = pytest.importorskip("torch")
     from grip.engine import Registrar
     from model.commands_register import registration_with_checkpoint
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     rgb, _, cloud, K, T = toy_pair(240, 320, seed=6)
@@ -111,7 +111,7 @@ def test_committed_stage1_exports_a_stage1_bundle_with_the_same_matches(tmp_path
     from export.bundle import export_bundle
     from grip.engine import Registrar
     from model.commands_register import registration_with_checkpoint
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     checkpoint = DEFAULT_BUNDLE.parent / "stage1-cpu-small.safetensors"

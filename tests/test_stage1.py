@@ -16,7 +16,7 @@ from model.inference import fine_pixels_original, torch_inputs  # noqa: E402
 from model.kpconv import KPConv, gather_padded  # noqa: E402
 from model.losses import coarse_circle_loss, fine_circle_loss  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.toydata import toy_pair  # noqa: E402
+from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
@@ -254,7 +254,7 @@ def test_fine_stats_separates_oracle_features_from_chance(cfg, sample):
     a 2 cm Gaussian kernel of the 3D distance) must match far above chance; their negation far below."""
     from grip import geometry
     from model.data import coarse_overlaps_of
-    from model.match_check import fine_stats
+    from tools.match_check import fine_stats
 
     K_f = geometry.scale_intrinsics(sample.K_input, cfg.image.fine_stride)
     h_f, w_f = sample.depth_f.shape
@@ -277,7 +277,7 @@ def test_fine_stats_separates_oracle_features_from_chance(cfg, sample):
 
 
 def test_fine_negatives_above_on_hand_made_features():
-    from model.match_check import fine_negatives_above
+    from tools.match_check import fine_negatives_above
 
     img = np.eye(3, dtype=np.float32)[:1]  # one pixel anchor
     pts = np.array([[1, 0, 0], [0.6, 0.8, 0], [0, 1, 0], [0, 0, 1]], np.float32)
@@ -289,7 +289,7 @@ def test_fine_negatives_above_on_hand_made_features():
 
 
 def test_coarse_stats_hub_and_rank_on_hand_made_features():
-    from model.match_check import coarse_stats
+    from tools.match_check import coarse_stats
 
     eye = np.eye(4, dtype=np.float32)
     overlaps = np.eye(4, dtype=np.float32)  # patch i overlaps node i
@@ -335,7 +335,7 @@ def test_coarse_prior_from_right_coarse_matches_is_near_the_truth(cfg, sample):
 
 def test_training_and_evaluation_voxelise_then_cap_the_same_way(cfg):
     from model.data import prepare_sample
-    from model.toydata import toy_pair
+    from tools.toydata import toy_pair
 
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
     pc = dataclasses.replace(cfg.point, train_points=None, max_points=len(cloud) // 8)

@@ -24,7 +24,7 @@ def _report_module():
 
 
 def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
-    from model.toydata import write_toy_bench
+    from tools.toydata import write_toy_bench
 
     bench = write_toy_bench(tmp_path / "bench", {"train": 1, "test": 2}, 64, 80)  # train: toy-a; test: a, b
     test_pairs = benchmark.load_pairs(bench, "test")

@@ -30,9 +30,9 @@ from model.stage2 import (  # noqa: E402
     window_attention_buffers,
     window_partition_index,
 )
-from model.toydata import toy_pair  # noqa: E402
 from model.train import target_tensors  # noqa: E402
 from model.train_stage2 import Stage2Training, training_initial_pose  # noqa: E402
+from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"

@@ -18,8 +18,8 @@ from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.toydata import toy_pair  # noqa: E402
 from model.train import Stage1Training, target_tensors  # noqa: E402
+from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -141,7 +141,7 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert merged["mean"] == res["mean"] and len(merged["pairs"]) == 2
     # the published half-precision card loads and gives nearly the same features
     from model.inference import load_checkpoint
-    from model.publish import publish
+    from tools.publish import publish
 
     weights = publish(run, tmp_path / "pub" / "tiny", half=True, data="toy bench", command="grip train ...",
                       evals={"toy_test": tmp_path / "merged.json"})  # fmt: skip

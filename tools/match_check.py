@@ -9,7 +9,7 @@
   coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
   above the true partner of a ground-truth pixel (0 = separated, 50 % = no information).
 
-    python -m model.match_check CKPT --bench BENCH [--split val] [--pairs 6]
+    python -m tools.match_check CKPT --bench BENCH [--split val] [--pairs 6]
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def fine_negatives_above(img_f: np.ndarray, pcd_f: np.ndarray, targets: dict[str
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m model.match_check", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tools.match_check", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
     parser.add_argument("--bench", required=True)
     parser.add_argument("--split", default="val")

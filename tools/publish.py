@@ -1,6 +1,6 @@
 """Publish a trained checkpoint for committing: model weights only (optionally float16) + JSON card.
 
-    python -m model.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT] [--data TEXT] [--command TEXT]
+    python -m tools.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT] [--data TEXT] [--command TEXT]
         [--eval NAME=EVAL.json ...] [--matching KEY=VALUE ...]
 
 writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resolved config, stage, step,
@@ -77,7 +77,7 @@ def _number(text: str) -> int | float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m model.publish", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tools.publish", description=__doc__.splitlines()[0])
     parser.add_argument("src")
     parser.add_argument("out_prefix")
     parser.add_argument("--half", action="store_true")

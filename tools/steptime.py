@@ -1,6 +1,6 @@
 """Measure the stage-1 training step time of a config on one pair (benchmark pair or the toy room).
 
-    python -m model.steptime --config configs/cpu-small.yaml --threads 1 [--bench BENCH] [--steps 8]
+    python -m tools.steptime --config configs/cpu-small.yaml --threads 1 [--bench BENCH] [--steps 8]
 
 Prints the parameter count, the pyramid sizes and the median forward and forward+backward+Adam times
 (the first step is a warm-up and not counted). Neighbour limits not in the config are calibrated on the
@@ -17,7 +17,7 @@ import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m model.steptime", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tools.steptime", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
     parser.add_argument("--bench", default=None, help="use the first train pair of this benchmark")
     parser.add_argument("--threads", type=int, default=1)
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         rgb, depth, cloud = load_pair_arrays(pair)
         K, T = pair.K, pair.T_camera_from_cloud
     else:
-        from model.toydata import toy_pair
+        from tools.toydata import toy_pair
 
         rgb, depth, cloud, K, T = toy_pair(480, 640, seed=3)
     if cfg.point.neighbor_limits is None:

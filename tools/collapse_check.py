@@ -2,7 +2,7 @@
 coarse feature distance of positive / negative patch-node pairs, the per-channel spread of the coarse
 features and the fine cosine of ground-truth vs shuffled pairs on the first pair.
 
-    python -m model.collapse_check --config configs/cpu-small.yaml --bench BENCH [--no-center] [--lr 5e-4]
+    python -m tools.collapse_check --config configs/cpu-small.yaml --bench BENCH [--no-center] [--lr 5e-4]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m model.collapse_check", description=__doc__.splitlines()[0]
+        prog="python -m tools.collapse_check", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--config", required=True)
     parser.add_argument("--bench", required=True)

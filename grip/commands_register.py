@@ -5,7 +5,8 @@
 - ``--bundle DIR`` (default: the shipped bundle, grip.bundle.DEFAULT_BUNDLE): the torch-free engine
   (grip.engine.Registrar);
 - ``--checkpoint CKPT``: the torch model of a checkpoint (model.commands_register, imported only then);
-- ``--url``: a running service (not available yet).
+- ``--url URL``: a running service (``grip serve``; grip.client, the ``serve`` extra): the files are sent as
+  they are, ``--api-key`` (default ``$GRIP_API_KEY``) when the service wants one.
 
 Output: the response JSON (grip.response, the HTTP API's schema) on stdout without the per-correspondence
 arrays, and whole (with ``correspondences``) in ``--json OUT``. A registration that fails exits 0 with
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -30,6 +32,7 @@ import numpy as np
 
 from grip import io
 from grip.errors import GripInputError
+from grip.pipeline import Registration
 from grip.response import registration_json
 
 SOLVERS = ("ransac", "weighted", "opencv")
@@ -41,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="ONNX bundle folder (default: the shipped bundle under weights/)")  # fmt: skip
     src.add_argument("--checkpoint", help="stage-1 or stage-2 checkpoint (torch): .safetensors / .json "
                      "card / run folder (best, else last)")  # fmt: skip
-    src.add_argument("--url", help="URL of a running GRIP service (not available yet)")
+    src.add_argument("--url", help="URL of a running GRIP service (grip serve), e.g. http://127.0.0.1:8000")
     parser.add_argument("--image", required=True, help="PNG or JPEG colour image")
     parser.add_argument("--cloud", required=True, help="point cloud: .ply or .npy float (N, 3)")
     parser.add_argument("--intrinsics", required=True, metavar="fx,fy,cx,cy",
@@ -55,46 +58,66 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--viz", type=Path, default=None, metavar="OUT.png",
                         help="draw the projected cloud and the correspondences over the image")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
+    parser.add_argument(
+        "--api-key", default=None, help="--url: the service's API key (default: $GRIP_API_KEY)"
+    )
+    parser.add_argument("--timeout", type=float, default=120.0, help="--url: seconds to wait for the answer")
+
+
+def _remote(args: argparse.Namespace, K: np.ndarray, initial_pose: np.ndarray | None) -> dict:
+    """The response of the service at ``args.url`` (grip.client; the files' bytes sent as they are)."""
+    from grip.client import Client
+
+    if args.solver == "opencv":
+        raise GripInputError("--solver", "the service offers ransac and weighted", field="solver")
+    options = {"seed": args.seed, **({"solver": args.solver} if args.solver else {})}
+    key = args.api_key if args.api_key is not None else os.environ.get("GRIP_API_KEY")
+    with Client(args.url, api_key=key, timeout=args.timeout) as client:
+        return client.register(Path(args.image), Path(args.cloud), K, initial_pose, **options)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.url is not None:
-        raise GripInputError("--url", "the HTTP client is not available yet: register with --bundle DIR",
-                             code="not_available")  # fmt: skip
     t = time.perf_counter()
-    rgb = io.read_image(args.image)
-    cloud = io.read_cloud(args.cloud)
     K = io.parse_intrinsics(args.intrinsics, "--intrinsics")
     initial_pose = None if args.initial_pose is None else io.read_pose(args.initial_pose, "initial pose")
-    decode_ms = 1000.0 * (time.perf_counter() - t)
-    if args.checkpoint is not None:
-        from model.commands_register import registration_with_checkpoint  # the one reach into model/
-
-        reg = registration_with_checkpoint(args.checkpoint, rgb, cloud, K, initial_pose=initial_pose,
-                                           solver=args.solver, cloud_source=args.cloud,
-                                           threads=args.threads)  # fmt: skip
+    rgb = cloud = None
+    if args.url is not None:
+        response = _remote(args, K, initial_pose)
     else:
-        from grip.engine import Registrar
-
-        registrar = Registrar(args.bundle, intra_op_threads=args.threads)
-        if initial_pose is not None and registrar.stages != 2:
-            raise GripInputError("--initial-pose", "stage 1 does not take an initial pose: it needs a "
-                                 "stage-2 bundle", field="stage")  # fmt: skip
-        reg = registrar.register(rgb, cloud, K, initial_pose, solver=args.solver, seed=args.seed,
-                                 source=args.cloud)  # fmt: skip
-    timings = {"decode": decode_ms, "total": 1000.0 * (time.perf_counter() - t)}
-    response = registration_json(reg, extra_timings=timings)
+        rgb = io.read_image(args.image)
+        cloud = io.read_cloud(args.cloud)
+        decode_ms = 1000.0 * (time.perf_counter() - t)
+        reg = _local(args, rgb, cloud, K, initial_pose)
+        timings = {"decode": decode_ms, "total": 1000.0 * (time.perf_counter() - t)}
+        response = registration_json(reg, extra_timings=timings)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(response, indent=1))
     if args.viz is not None:
-        from grip.viz import draw_registration
+        from grip.viz import draw_response
 
-        c = response["correspondences"]
-        T = reg.T_camera_from_cloud
-        picture = draw_registration(rgb, np.reshape(c["pixels"], (-1, 2)), np.asarray(c["inlier"], bool),
-                                    cloud, K, T)  # fmt: skip
+        rgb = io.read_image(args.image) if rgb is None else rgb
+        cloud = io.read_cloud(args.cloud) if cloud is None else cloud
         args.viz.parent.mkdir(parents=True, exist_ok=True)
-        io.write_image(args.viz, picture)
+        io.write_image(args.viz, draw_response(rgb, response, cloud, K))
     print(json.dumps({k: v for k, v in response.items() if k != "correspondences"}, indent=1))
     return 0
+
+
+def _local(args: argparse.Namespace, rgb: np.ndarray, cloud: np.ndarray, K: np.ndarray,
+           initial_pose: np.ndarray | None) -> Registration:  # fmt: skip
+    """The registration with ``--checkpoint`` (torch) or ``--bundle`` (the engine)."""
+    if args.checkpoint is not None:
+        from model.commands_register import registration_with_checkpoint  # the one reach into model/
+
+        return registration_with_checkpoint(args.checkpoint, rgb, cloud, K, initial_pose=initial_pose,
+                                            solver=args.solver, cloud_source=args.cloud,
+                                            threads=args.threads)  # fmt: skip
+    from grip.engine import Registrar
+
+    registrar = Registrar(args.bundle, intra_op_threads=args.threads)
+    if initial_pose is not None and registrar.stages != 2:
+        raise GripInputError("--initial-pose", "stage 1 does not take an initial pose: it needs a "
+                             "stage-2 bundle", field="stage")  # fmt: skip
+    return registrar.register(rgb, cloud, K, initial_pose, solver=args.solver, seed=args.seed,
+                              source=args.cloud)  # fmt: skip

@@ -42,3 +42,23 @@ def draw_registration(
             colour = (40, 220, 40) if ok else (230, 40, 40)
             cv2.circle(out, (round(u), round(v)), radius, colour, -1, lineType=cv2.LINE_AA)
     return out
+
+
+def draw_response(
+    rgb: np.ndarray, response: dict, cloud: np.ndarray | None = None, K: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`draw_registration` of a response JSON (grip.response: the bundle's, the checkpoint's or the
+    HTTP service's alike): its correspondences (inliers green, outliers red) and, when a pose was accepted,
+    ``cloud`` projected with it; a caption with the counts (and "no pose" when none was accepted)."""
+    c = response.get("correspondences") or {"pixels": [], "inlier": []}
+    pose = response.get("pose")
+    T = None if pose is None else np.asarray(pose["T_camera_from_cloud"], np.float64)
+    out = draw_registration(rgb, np.reshape(np.asarray(c["pixels"], np.float64), (-1, 2)),
+                            np.asarray(c["inlier"], bool), cloud, K, T)  # fmt: skip
+    n, k = response.get("num_correspondences", 0), response.get("num_inliers", 0)
+    caption = f"{k}/{n} inliers" + ("" if T is not None else " - no pose")
+    scale = max(0.35, out.shape[1] / 1200.0)
+    for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+        cv2.putText(out, caption, (6, 6 + round(18 * scale)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width,
+                    cv2.LINE_AA)  # fmt: skip
+    return out

@@ -140,6 +140,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         """Multipart: ``image``, ``cloud``, ``intrinsics``, optional ``initial_pose`` and ``options``.
         A failed registration is still 200, with ``success`` false and a ``reason``."""
         if not model.ready or model.registrar is None:
+            metrics.rejected.labels("not_ready").inc()
             raise not_ready()
         content_type = request.headers.get("content-type", "")
         if not content_type.lower().startswith("multipart/form-data"):
@@ -175,9 +176,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             body = await pool.run(work, settings.request_timeout_s)
         except Overloaded:
+            metrics.rejected.labels("overloaded").inc()
             raise ApiError(503, "overloaded", "all workers are busy and the queue is full; retry later",
                            retry) from None  # fmt: skip
         except TimedOut:
+            metrics.rejected.labels("timeout").inc()
             raise ApiError(
                 504, "timeout", f"registration took longer than {settings.request_timeout_s} s"
             ) from None

@@ -17,7 +17,8 @@ from service.metrics import Metrics
 ACCESS = logging.getLogger("grip.access")
 OPEN_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
 _REQUEST_ID = re.compile(r"[A-Za-z0-9._:-]{1,128}")
-REJECTED = {401: "unauthorized", 413: "too_large", 429: "overloaded", 503: "unavailable", 504: "timeout"}
+# refusals counted here by status; the app counts its own (overloaded, timeout, not_ready)
+REJECTED = {401: "unauthorized", 413: "too_large"}
 
 
 def _header(scope: Scope, name: bytes) -> str | None:

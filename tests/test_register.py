@@ -150,5 +150,5 @@ def test_register_bad_inputs(checkpoints, pair, tmp_path, capsys):
     assert rc == 2 and err.startswith(f"grip register: error: {tmp_path / 'manifest.json'}: bundle has no"), (
         err
     )
-    rc, _, err = _register(capsys, "--url", "http://localhost:1", *base)
-    assert rc == 2 and err.startswith("grip register: error: --url: ") and "not available yet" in err, err
+    rc, _, err = _register(capsys, "--url", "http://127.0.0.1:1", *base)  # nothing listens there
+    assert rc == 2 and err.startswith("grip register: error: unreachable: "), err

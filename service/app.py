@@ -150,7 +150,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             )
             raise ApiError(415, "unsupported_media_type", message)
         try:
-            form = await request.form(max_files=2, max_fields=8, max_part_size=1 << 20)
+            form = await request.form(max_files=4, max_fields=8, max_part_size=1 << 20)
         except BodyTooLarge:
             raise
         except (MultiPartException, StarletteHTTPException, ValueError) as exc:

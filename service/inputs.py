@@ -24,6 +24,7 @@ from service.settings import Settings
 
 M = TypeVar("M", bound=BaseModel)
 FIELDS = ("image", "cloud", "intrinsics", "initial_pose", "options")
+MAX_ABS_COORDINATE = 1e5  # metres: beyond it the voxel grid's integer keys overflow
 
 
 @dataclass(frozen=True)
@@ -113,4 +114,6 @@ def decode(job: Job, settings: Settings) -> tuple[np.ndarray, np.ndarray]:
         raise ApiError(400, "undecodable", "image: decoded size differs from its header")
     cloud = io.decode_cloud(job.cloud, "cloud")
     check_points(len(cloud), settings.max_points)
+    if len(cloud) and float(np.abs(cloud).max()) > MAX_ABS_COORDINATE:
+        raise invalid(f"cloud: coordinates must lie within +-{MAX_ABS_COORDINATE:g} m")
     return rgb, cloud

@@ -17,8 +17,8 @@ class Intrinsics(BaseModel):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"example": {"fx": 570.3, "fy": 570.3,
                               "cx": 320.0, "cy": 240.0}})  # fmt: skip
-    fx: Number = Field(gt=0)
-    fy: Number = Field(gt=0)
+    fx: Number = Field(ge=1e-3, le=1e6, description="focal length in pixels (positive)")
+    fy: Number = Field(ge=1e-3, le=1e6, description="focal length in pixels (positive)")
     cx: Number
     cy: Number
 

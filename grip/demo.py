@@ -1,52 +1,152 @@
-"""``make demo``: the data pipeline end to end on a small synthetic scene, then a registration.
+"""``make demo``: the user's tour, end to end on this machine.
 
-1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``;
-2. draw its contact sheet;
-3. build image/fragment pairs with the benchmark builder;
-4. register one test pair with the shipped ONNX bundle (grip.bundle.DEFAULT_BUNDLE, or ``--bundle``) through
-   the torch-free engine ``grip register`` uses, and print the pose error against the ground truth.
-Everything goes under ``runs/demo/`` (git-ignored).
+1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``; draw its contact sheet;
+2. build image/fragment pairs with the benchmark builder;
+3. start the HTTP service (``grip serve``, the shipped bundle grip.bundle.DEFAULT_BUNDLE or ``--bundle``) on
+   127.0.0.1 and wait for ``/readyz``;
+4. register through HTTP (grip.client) a synthetic test pair and a real SUN3D pair (tests/fixtures/real: the
+   image of frame 936 against the fused depth of frames 935 and 937); print the pose, its error against the
+   ground truth and the latency; write the visualisation PNGs (matches: inliers green, outliers red; the
+   cloud projected at the estimated pose);
+5. stop the service by its PID.
+Everything goes under ``runs/demo/`` (git-ignored). The shipped model is under-trained (docs/stage2.md):
+expect ``success: false`` with the reason, and stage 1's pose error printed for comparison.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
+import socket
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+SUN3D = ROOT / "tests" / "fixtures" / "real" / "sun3d-studyroom"
 
 
-def _register_first_pair(bench: Path, bundle: Path) -> None:
-    """Register the first test pair with an ONNX bundle as ``grip register`` does (torch-free)."""
-    from grip.benchmark import load_pairs
-    from grip.engine import Registrar
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sun3d_pair(
+    frames: tuple[int, int, int] = (935, 936, 937),
+) -> tuple[Path, np.ndarray, np.ndarray, np.ndarray]:
+    """(image path, cloud (N, 3) world frame, K, T_camera_from_cloud): the middle frame's image against the
+    depth of the other two fused in the SUN3D world frame (every 2nd pixel)."""
+    from grip import geometry, io
+
+    K = io.parse_intrinsics(str(SUN3D / "camera-intrinsics.txt"))
+    seq = SUN3D / "seq-01"
+    parts = []
+    for f in (frames[0], frames[2]):
+        depth = io.read_depth(seq / f"frame-{f:06d}.depth.png")[::2, ::2]
+        pts, _ = geometry.backproject_depth(depth, geometry.scale_intrinsics(K, 2))
+        world_from_camera = io.read_matrix(seq / f"frame-{f:06d}.pose.txt", (4, 4))
+        parts.append(geometry.transform_points(world_from_camera, pts))
+    cloud = np.concatenate(parts).astype(np.float32)
+    world_from_camera = io.read_matrix(seq / f"frame-{frames[1]:06d}.pose.txt", (4, 4))
+    return seq / f"frame-{frames[1]:06d}.color.png", cloud, K, geometry.invert_pose(world_from_camera)
+
+
+def _pose_error(T_gt: np.ndarray, pose: dict | None, cloud: np.ndarray) -> str:
     from grip.geometry import rotation_angle_deg
     from grip.metrics import registration_rmse
-    from grip.response import registration_json
 
-    pairs = load_pairs(bench, "test")
-    if not pairs:
-        print("[demo] no test pairs to register")
-        return
-    pair = pairs[0]
-    cloud = pair.read_cloud()
-    response = registration_json(Registrar(bundle).register(pair.read_image(), cloud, pair.K))
+    if pose is None:
+        return "no pose"
+    T = np.asarray(pose["T_camera_from_cloud"])
+    return (f"rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, translation error "
+            f"{np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, RMSE "
+            f"{registration_rmse(cloud, T_gt, T) * 100:.1f} cm")  # fmt: skip
+
+
+def register_over_http(client, name: str, image: Path, cloud: np.ndarray, K: np.ndarray, T_gt: np.ndarray,
+                       viz: Path) -> dict:  # fmt: skip
+    """Register one pair through the service; print the answer, the errors and the latency; draw it."""
+    from grip import io
+    from grip.viz import draw_response
+
+    t = time.perf_counter()
+    response = client.register(image, cloud, K, seed=0)
+    wall_ms = 1000.0 * (time.perf_counter() - t)
     model = response["model"]
-    print(f"[demo] registered {pair.image.name} against {pair.cloud.name} ({model['name']} "
-          f"{model['version']}, stage {model['stage']}): {response['num_correspondences']} correspondences, "
-          f"{response['num_inliers']} inliers")  # fmt: skip
-    if not response["success"]:
+    print(f"[demo] {name}: {image.name} against {len(cloud)} points ({model['name']} {model['version']}): "
+          f"{response['num_correspondences']} correspondences, {response['num_inliers']} inliers, "
+          f"success {response['success']}")  # fmt: skip
+    if response["success"]:
+        T = np.round(np.asarray(response["pose"]["T_camera_from_cloud"]), 4)
+        print("       T_camera_from_cloud =\n" + "\n".join(f"         {row.tolist()}" for row in T))
+        print(f"       {_pose_error(T_gt, response['pose'], cloud)}")
+    else:
         print(f"       no pose: {response.get('reason')}")
-        return
-    T_gt, T = pair.T_camera_from_cloud, np.asarray(response["pose"]["T_camera_from_cloud"])
-    print(
-        f"       rotation error {rotation_angle_deg(T_gt[:3, :3].T @ T[:3, :3]):.2f} deg, "
-        f"translation error {np.linalg.norm(T_gt[:3, 3] - T[:3, 3]) * 100:.1f} cm, "
-        f"RMSE {registration_rmse(cloud, T_gt, T) * 100:.1f} cm"
+    if response.get("stage1"):
+        print(f"       stage 1's pose (T0): {_pose_error(T_gt, response['stage1']['pose'], cloud)}")
+    server_ms = response["timings_ms"]["total"]
+    steps = ", ".join(
+        f"{k} {v:.0f}" for k, v in response["timings_ms"].items() if v is not None and k != "total"
     )
+    print(f"       latency: {wall_ms:.0f} ms over HTTP (server: {server_ms:.0f} ms; {steps})")
+    viz.parent.mkdir(parents=True, exist_ok=True)
+    io.write_image(viz, draw_response(io.read_image(image), response, cloud, K))
+    print(f"       picture -> {viz}")
+    return response
+
+
+def serve_and_register(bench: Path, bundle: Path, out: Path, port: int | None = None) -> list[dict]:
+    """Steps 3-5: the service as a subprocess, two registrations over HTTP, the service stopped by PID."""
+    from grip.benchmark import load_pairs
+    from grip.client import Client
+
+    port = port or _free_port()
+    url = f"http://127.0.0.1:{port}"
+    log = out / "service.log"
+    cmd = [sys.executable, "-m", "grip", "serve", "--bundle", str(bundle), "--host", "127.0.0.1", "--port",
+           str(port)]  # fmt: skip
+    print(f"[demo] 3/5 starting the service: {' '.join(cmd[1:])} (JSON logs -> {log})")
+    t = time.perf_counter()
+    with open(log, "wb") as log_file:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log_file, stderr=subprocess.STDOUT)
+    try:
+        with Client(url, timeout=300) as client:
+            deadline = time.monotonic() + 300
+            while not client.ready():
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the service did not become ready; see {log}")
+                time.sleep(0.2)
+            took = time.perf_counter() - t
+            print(f"       ready after {took:.1f} s (bundle loaded, one warm-up registration): {url}/docs")
+            print("[demo] 4/5 registering through HTTP")
+            pairs = load_pairs(bench, "test")
+            responses = []
+            if pairs:
+                p = pairs[0]
+                viz = out / "synth-registration.png"
+                responses.append(
+                    register_over_http(
+                        client, "synthetic", p.image, p.read_cloud(), p.K, p.T_camera_from_cloud, viz
+                    )
+                )
+            image, cloud, K, T = sun3d_pair()
+            responses.append(register_over_http(client, "SUN3D (real)", image, cloud, K, T,
+                                                out / "sun3d-registration.png"))  # fmt: skip
+            return responses
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(15)
+        print(f"[demo] 5/5 service (PID {proc.pid}) stopped")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,32 +155,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--size", default="320x240")
     parser.add_argument("--bundle", default=None, help="ONNX bundle (default: the shipped one)")
+    parser.add_argument("--port", type=int, default=None, help="service port (default: a free one)")
     args = parser.parse_args(argv)
 
     from grip import io
     from grip.benchmark import prepare_benchmark
+    from grip.bundle import DEFAULT_BUNDLE
     from grip.synth import generate
     from grip.synth.generate import parse_size
     from grip.synth.preview import contact_sheet
 
     out = Path(args.out)
     data, bench = out / "synth", out / "bench"
-    print(f"[demo] 1/4 rendering 1 scene x 2 sequences x {args.frames} frames at {args.size} -> {data}")
+    print(f"[demo] 1/5 rendering 1 scene x 2 sequences x {args.frames} frames at {args.size} -> {data}")
     generate(data, scenes=1, sequences=2, frames=args.frames, size=parse_size(args.size), seed=7)
     sheet = out / "preview.png"
     io.write_image(sheet, contact_sheet(data, frames=4, thumb=160))
-    print(f"[demo] 2/4 contact sheet (colour, depth, trajectory) -> {sheet}")
-    print(f"[demo] 3/4 building the benchmark -> {bench}")
+    print(f"       contact sheet (colour, depth, trajectory) -> {sheet}")
+    print(f"[demo] 2/5 building the benchmark -> {bench}")
     summary = prepare_benchmark("7scenes", data, bench, min_overlap=0.3, val=False, overwrite=True)
     print("       pairs per split: " + ", ".join(f"{k} {v['pairs']}" for k, v in summary["splits"].items()))
-    from grip.bundle import DEFAULT_BUNDLE
-
     bundle = Path(args.bundle) if args.bundle else DEFAULT_BUNDLE
-    if (bundle / "manifest.json").is_file():
-        print(f"[demo] 4/4 registering a test pair with the bundle {bundle}")
-        _register_first_pair(bench, bundle)
-    else:
-        print(f"[demo] 4/4 no bundle at {bundle}: registration step skipped")
+    if not (bundle / "manifest.json").is_file():
+        print(f"[demo] 3/5 no bundle at {bundle}: the service steps are skipped")
+        return 0
+    try:
+        import fastapi  # noqa: F401
+        import httpx  # noqa: F401
+    except ModuleNotFoundError as exc:
+        print(f"[demo] 3/5 the service needs the serve extra ({exc.name} missing): pip install -e '.[serve]'")
+        return 0
+    serve_and_register(bench, bundle, out, args.port)
     return 0
 
 

@@ -59,6 +59,6 @@ def draw_response(
     caption = f"{k}/{n} inliers" + ("" if T is not None else " - no pose")
     scale = max(0.35, out.shape[1] / 1200.0)
     for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-        cv2.putText(out, caption, (6, 6 + round(18 * scale)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width,
+        cv2.putText(out, caption, (6, 10 + round(22 * scale)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, width,
                     cv2.LINE_AA)  # fmt: skip
     return out

@@ -223,3 +223,25 @@ def test_overload_gets_503_with_retry_after_at_once(bundle, pair, tmp_path):
         assert httpx.post(s.url + "/register", files=files, data=data, timeout=60).status_code == 200
         metrics = httpx.get(s.url + "/metrics").text
         assert f'grip_rejected_total{{reason="overloaded"}} {float(len(refused))}' in metrics
+
+
+def test_draw_response_projects_the_cloud_at_the_pose(pair):
+    """--viz of any backend: inliers green, outliers red, the cloud drawn only where a pose was accepted."""
+    from grip.response import pose_json
+    from grip.viz import draw_response
+
+    rgb, cloud = pair.read_image(), pair.read_cloud()
+    matches = {"pixels": [[20.0, 20.0], [60.0, 40.0]], "points": [[0, 0, 1]] * 2, "scores": [1, 0.5],
+               "inlier": [True, False]}  # fmt: skip
+    failed = {
+        "success": False,
+        "pose": None,
+        "num_correspondences": 2,
+        "num_inliers": 1,
+        "correspondences": matches,
+    }
+    found = {**failed, "success": True, "pose": pose_json(pair.T_camera_from_cloud)}
+    a, b = draw_response(rgb, failed, cloud, pair.K), draw_response(rgb, found, cloud, pair.K)
+    assert tuple(a[20, 20]) == (40, 220, 40) and tuple(a[40, 60]) == (230, 40, 40)
+    changed = lambda img: np.any(img != rgb, axis=2)[30:, :]  # below the caption
+    assert changed(b).sum() > 5 * changed(a).sum()  # the projected cloud covers much of the image

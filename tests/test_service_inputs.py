@@ -339,3 +339,23 @@ def test_header_parsers():
     assert declared_points(npy_bytes(pts)) == 17
     assert declared_points(ply_bytes(pts)) == declared_points(ply_bytes(pts, binary=False)) == 17
     assert declared_points(b"garbage") is None
+
+
+def test_a_broken_bundle_is_never_ready(tmp_path, monkeypatch, capsys):
+    """Alive but not ready, and the reason without the server's paths; `grip serve` refuses the folder."""
+    from grip.cli import main
+
+    (tmp_path / "manifest.json").write_text("{not json")
+    with TestClient(create_app(Settings(bundle=tmp_path)), raise_server_exceptions=False) as c:
+        deadline = time.monotonic() + 10
+        while "loading" in c.get("/readyz").text and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert c.get("/healthz").status_code == 200
+        err = assert_error(c.get("/readyz"), 503, "not_ready")
+        assert "not valid JSON" in err["message"] and c.get("/readyz").headers["retry-after"] == "1"
+        assert_error(c.post("/register", files={"image": ("a", b"x")}), 503, "not_ready")
+        assert_error(c.get("/version"), 503, "not_ready")
+    assert main(["serve", "--bundle", str(tmp_path / "nowhere"), "--port", "1"]) == 2
+    monkeypatch.setenv("GRIP_PORT", "not-a-port")
+    assert main(["serve", "--bundle", str(tmp_path)]) == 2
+    assert "GRIP_PORT" in capsys.readouterr().err

@@ -129,6 +129,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key.get_secret_value())
     app.add_middleware(ObserveMiddleware, metrics=metrics, routes=ROUTES)
 
+    def overloaded() -> ApiError:
+        return ApiError(503, "overloaded", "all workers are busy and the queue is full; retry later", retry)
+
     def not_ready() -> ApiError:
         message = model.detail or "the model is loading" if model.status == "loading" else model.detail
         return ApiError(503, "not_ready", message or "the model is not ready", retry)
@@ -142,6 +145,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not model.ready or model.registrar is None:
             metrics.rejected.labels("not_ready").inc()
             raise not_ready()
+        if pool.full:  # refuse before reading the upload; admission proper comes after parsing
+            metrics.rejected.labels("overloaded").inc()
+            raise overloaded()
         content_type = request.headers.get("content-type", "")
         if not content_type.lower().startswith("multipart/form-data"):
             given = content_type or "no content type"
@@ -177,8 +183,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             body = await pool.run(work, settings.request_timeout_s)
         except Overloaded:
             metrics.rejected.labels("overloaded").inc()
-            raise ApiError(503, "overloaded", "all workers are busy and the queue is full; retry later",
-                           retry) from None  # fmt: skip
+            raise overloaded() from None
         except TimedOut:
             metrics.rejected.labels("timeout").inc()
             raise ApiError(

@@ -37,6 +37,12 @@ class WorkerPool:
         return self._running
 
     @property
+    def full(self) -> bool:
+        """No room for one more job now (checked again, atomically, by :meth:`run`)."""
+        with self._lock:
+            return self._admitted >= self.capacity
+
+    @property
     def queue_depth(self) -> int:
         """Jobs admitted and waiting for a worker."""
         with self._lock:

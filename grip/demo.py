@@ -149,6 +149,28 @@ def serve_and_register(bench: Path, bundle: Path, out: Path, port: int | None = 
         print(f"[demo] 5/5 service (PID {proc.pid}) stopped")
 
 
+def _register_first_pair(bench: Path, bundle: Path) -> None:
+    """Without the serve extra: register the first test pair in-process with the engine ``grip register``
+    uses (torch-free) and print the pose error against the ground truth."""
+    from grip.benchmark import load_pairs
+    from grip.engine import Registrar
+    from grip.response import registration_json
+
+    pairs = load_pairs(bench, "test")
+    if not pairs:
+        print("[demo] no test pairs to register")
+        return
+    pair = pairs[0]
+    cloud = pair.read_cloud()
+    response = registration_json(Registrar(bundle).register(pair.read_image(), cloud, pair.K))
+    model = response["model"]
+    print(f"[demo] registered {pair.image.name} against {pair.cloud.name} in-process ({model['name']} "
+          f"{model['version']}, stage {model['stage']}): {response['num_correspondences']} correspondences, "
+          f"{response['num_inliers']} inliers")  # fmt: skip
+    print(f"       {_pose_error(pair.T_camera_from_cloud, response['pose'], cloud)}"
+          + ("" if response["success"] else f" ({response.get('reason')})"))  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m grip.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "runs" / "demo"))
@@ -183,7 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         import fastapi  # noqa: F401
         import httpx  # noqa: F401
     except ModuleNotFoundError as exc:
-        print(f"[demo] 3/5 the service needs the serve extra ({exc.name} missing): pip install -e '.[serve]'")
+        print(f"[demo] 3/5 the service needs the serve extra ({exc.name} missing: pip install -e "
+              "'.[serve]'); registering in-process instead")  # fmt: skip
+        _register_first_pair(bench, bundle)
         return 0
     serve_and_register(bench, bundle, out, args.port)
     return 0

@@ -19,6 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
+from starlette.requests import ClientDisconnect
 
 import grip
 from grip.bundle import FORMAT_VERSION
@@ -159,7 +160,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             form = await request.form(max_files=4, max_fields=8, max_part_size=1 << 20)
         except BodyTooLarge:
             raise
-        except (MultiPartException, StarletteHTTPException, ValueError) as exc:
+        except (MultiPartException, StarletteHTTPException, ValueError, ClientDisconnect) as exc:
             detail = getattr(exc, "detail", None) or getattr(exc, "message", None) or "malformed"
             raise ApiError(400, "bad_multipart", f"cannot parse the multipart body: {detail}") from None
         try:

@@ -15,8 +15,10 @@ import time
 from pathlib import Path
 
 import cv2
-import httpx
 import numpy as np
+import pytest
+
+httpx = pytest.importorskip("httpx")  # the serve extra: without it the service tests skip
 
 ROOT = Path(__file__).resolve().parents[1]
 _BUNDLE: list[Path] = []

@@ -250,3 +250,24 @@ def test_draw_response_projects_the_cloud_at_the_pose(pair):
     assert tuple(a[20, 20]) == (40, 220, 40) and tuple(a[40, 60]) == (230, 40, 40)
     changed = lambda img: np.any(img != rgb, axis=2)[30:, :]  # below the caption
     assert changed(b).sum() > 5 * changed(a).sum()  # the projected cloud covers much of the image
+
+
+def test_api_key_through_the_client_and_the_cli(bundle, pair, tmp_path, capsys, monkeypatch):
+    from grip.client import Client, ServiceError
+
+    K = pair.K
+    args = ["register", "--image", str(pair.image), "--cloud", str(pair.cloud), "--intrinsics",
+            f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"]  # fmt: skip
+    with Server(bundle, tmp_path / "log", api_key="k3y") as s:
+        with Client(s.url) as c, pytest.raises(ServiceError) as err:
+            c.version()
+        assert err.value.status == 401 and err.value.code == "unauthorized"
+        with Client(s.url, api_key="k3y") as c:
+            assert c.version()["model"]["name"] == "tiny"
+        capsys.readouterr()
+        assert main([*args, "--url", s.url]) == 2 and "HTTP 401 unauthorized" in capsys.readouterr().err
+        assert main([*args, "--url", s.url, "--api-key", "k3y"]) == 0
+        assert json.loads(capsys.readouterr().out)["model"]["name"] == "tiny"
+        monkeypatch.setenv("GRIP_API_KEY", "k3y")  # the CLI's default key
+        assert main([*args, "--url", s.url]) == 0
+        assert json.loads(capsys.readouterr().out)["model"]["name"] == "tiny"

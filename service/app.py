@@ -8,6 +8,7 @@ while the process lives, ``/readyz`` only once the bundle is loaded and warmed u
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -16,7 +17,7 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
 from starlette.requests import ClientDisconnect
@@ -140,7 +141,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.post("/register", response_model=RegisterResponse, openapi_extra=MULTIPART_SCHEMA,
               responses=_errors(400, 401, 413, 415, 422, 503, 504),
               summary="Register an image with a point cloud")  # fmt: skip
-    async def register(request: Request) -> JSONResponse:
+    async def register(request: Request) -> Response:
         """Multipart: ``image``, ``cloud``, ``intrinsics``, optional ``initial_pose`` and ``options``.
         A failed registration is still 200, with ``success`` false and a ``reason``."""
         if not model.ready or model.registrar is None:
@@ -169,19 +170,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await form.close()
         registrar = model.registrar
 
-        def work() -> dict[str, Any]:
+        def work() -> tuple[dict[str, Any], bytes]:
+            """Decode, register and serialise (off the event loop: thousands of correspondences)."""
             t = time.perf_counter()
             rgb, cloud = inputs.decode(job, settings)
             decode_ms = 1000.0 * (time.perf_counter() - t)
             o = job.options
             reg = registrar.register(rgb, cloud, job.K, job.initial_pose, solver=o.solver, seed=o.seed)
             total = 1000.0 * (time.perf_counter() - t)
-            return registration_json(reg, return_correspondences=o.return_correspondences,
-                                     max_correspondences=o.max_correspondences,
-                                     extra_timings={"decode": decode_ms, "total": total})  # fmt: skip
+            out = registration_json(reg, return_correspondences=o.return_correspondences,
+                                    max_correspondences=o.max_correspondences,
+                                    extra_timings={"decode": decode_ms, "total": total})  # fmt: skip
+            return out, json.dumps(out, allow_nan=False, separators=(",", ":")).encode()  # NaN: a bug, a 500
 
         try:
-            body = await pool.run(work, settings.request_timeout_s)
+            body, payload = await pool.run(work, settings.request_timeout_s)
         except Overloaded:
             metrics.rejected.labels("overloaded").inc()
             raise overloaded() from None
@@ -200,7 +203,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 500, "internal_error", f"internal error (request id {request.state.request_id})"
             ) from None
         metrics.observe_registration(body["success"], body["timings_ms"])
-        return JSONResponse(body)
+        return Response(payload, media_type="application/json")
 
     @app.get("/healthz", response_model=Health, summary="Liveness")
     async def healthz() -> dict[str, str]:

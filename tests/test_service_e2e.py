@@ -133,6 +133,12 @@ def test_python_client_sync_and_async(server, pair):
         c.wait_ready(5)
         got = c.register(pair.image, pair.cloud, pair.K, seed=1)
         assert c.version()["model"]["name"] == "tiny"
+        T = pair.T_camera_from_cloud
+        refined = c.register(pair.image, pair.cloud, pair.K, initial_pose=T, solver="weighted", seed=2)
+        raw = _post(
+            server, pair, initial_pose=json.dumps(T.tolist()), options='{"solver": "weighted", "seed": 2}'
+        )
+        assert refined["stage1"] is None and _without_timings(refined) == _without_timings(raw.json())
         with pytest.raises(ServiceError) as err:
             c.register(pair.image, pair.cloud, {"fx": -1, "fy": 1, "cx": 1, "cy": 1})
         assert err.value.status == 422 and err.value.code == "invalid_input"

@@ -3,7 +3,7 @@ can learn, separate from how fast it generalises.
 
 Stage 1: Adam on ``--pairs`` train pairs (augmented as in training; the config's encoder lr scale and
 pretrained encoder apply), then PIR (the peers' definition, and ours: overlap > 0) / IR on the same pairs
-without augmentation, and the fine level alone (model.match_check.fine_stats: fine IR on the ground-truth
+without augmentation, and the fine level alone (tools.match_check.fine_stats: fine IR on the ground-truth
 patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth,
 ``--pairs`` val pairs; IR / RR of stage 2 on the same pairs.
 

@@ -83,6 +83,22 @@ def _packages() -> dict[str, str]:
             "numpy": np.__version__}  # fmt: skip
 
 
+STACK_TRACE_KEY = "pkg.torch.onnx.stack_trace"
+
+
+def strip_stack_traces(path: Path) -> None:
+    """Drop the exporter's per-node Python stack traces from the graph at ``path``: they name the source
+    files by absolute path, so the same checkpoint exported from two checkouts would differ byte for byte."""
+    model = onnx.load(str(path))
+    for graph in [model.graph, *(f for f in model.functions)]:
+        for node in graph.node:
+            keep = [p for p in node.metadata_props if p.key != STACK_TRACE_KEY]
+            if len(keep) != len(node.metadata_props):
+                del node.metadata_props[:]
+                node.metadata_props.extend(keep)
+    onnx.save(model, str(path))
+
+
 def export_bundle(checkpoint: str | Path, out: str | Path) -> dict[str, Any]:
     """Export ``checkpoint`` into the bundle folder ``out`` (replaced) -> the manifest written."""
     from export.splat_op import register_schema
@@ -110,6 +126,7 @@ def export_bundle(checkpoint: str | Path, out: str | Path) -> dict[str, Any]:
         stages["stage2"] = {"file": STAGE2_FILE, **export_stage2(net.stage2, example, out / STAGE2_FILE)}
     register_schema()
     for entry in stages.values():
+        strip_stack_traces(out / entry["file"])
         onnx.checker.check_model(str(out / entry["file"]), full_check=True)
         entry["sha256"] = sha256_file(out / entry["file"])
     card_path = checkpoint_paths(checkpoint)[1]

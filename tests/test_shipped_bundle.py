@@ -126,3 +126,11 @@ def test_committed_stage1_exports_a_stage1_bundle_with_the_same_matches(tmp_path
     a, b = key(got), key(ref)
     assert len(a) > 0 and len(a & b) / len(a | b) >= 0.95
     assert got.num_inliers == ref.num_inliers and got.reason == ref.reason
+
+
+def test_shipped_graphs_carry_no_source_paths():
+    # the exporter's per-node stack traces name source files by absolute path: stripped, so an export is the
+    # same from any checkout (the fresh-export test above compares sha256s)
+    for name in ("stage1.onnx", "stage2.onnx"):
+        data = (DEFAULT_BUNDLE / name).read_bytes()
+        assert b"pkg.torch.onnx.stack_trace" not in data and b'.py", line' not in data

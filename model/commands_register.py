@@ -15,7 +15,6 @@ import numpy as np
 
 from grip.errors import GripInputError
 from grip.pipeline import Registration, finish
-from grip.response import registration_json
 
 SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
 
@@ -84,20 +83,3 @@ def registration_with_checkpoint(
     model = model_json(card, checkpoint_paths(checkpoint)[0], cfg.name)
     acceptance = inference_spec(cfg).acceptance
     return finish(final, stage1, T_init, refined, acceptance, timings, model, stage2_expected=stage == 2)
-
-
-def register_with_checkpoint(
-    checkpoint: str | Path,
-    rgb: np.ndarray,
-    cloud: np.ndarray,
-    K: np.ndarray,
-    *,
-    initial_pose: np.ndarray | None = None,
-    solver: str | None = None,
-    cloud_source: str = "cloud",
-) -> dict[str, Any]:
-    """:func:`registration_with_checkpoint` -> the response dict of the HTTP API (grip.response, with
-    ``correspondences``)."""
-    reg = registration_with_checkpoint(checkpoint, rgb, cloud, K, initial_pose=initial_pose, solver=solver,
-                                       cloud_source=cloud_source)  # fmt: skip
-    return registration_json(reg)

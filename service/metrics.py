@@ -1,6 +1,8 @@
 """Prometheus metrics of one app (its own registry, so several apps in one process do not collide):
 requests by route / method / status, request latency by route, per-stage latency from each registration's
-``timings_ms``, registrations in flight, queue depth, rejected requests by reason."""
+``timings_ms``, registrations in flight, queue depth, rejected requests by reason, and the process's own
+``process_*`` metrics (resident memory, CPU seconds, open fds; Linux only, empty elsewhere), which the
+default registry would have but a custom one needs added: ``grip loadtest --soak`` samples the RSS."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from prometheus_client import (
     Counter,
     Gauge,
     Histogram,
+    ProcessCollector,
     generate_latest,
 )
 
@@ -36,6 +39,7 @@ class Metrics:
                                      ["success"], registry=r)  # fmt: skip
         Gauge("grip_in_flight", "registrations running now", registry=r).set_function(in_flight)
         Gauge("grip_queue_depth", "registrations waiting for a worker", registry=r).set_function(queue_depth)
+        ProcessCollector(registry=r)  # process_resident_memory_bytes, process_cpu_seconds_total, ...
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         self.requests.labels(route, method, str(status)).inc()

@@ -59,6 +59,10 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "grip.commands_serve",
         "run the HTTP registration service (POST /register; needs the serve extra)",
     ),
+    ("loadtest",): (
+        "grip.loadtest",
+        "load-test a local service: latency, throughput, stage timings, RSS soak (serve extra)",
+    ),
 }
 
 

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "as the peers evaluate)")  # fmt: skip
     parser.add_argument("--no-t0-hypothesis", action="store_true",
                         help="stage 2: do not score T0 as a RANSAC hypothesis (the paper's PnP)")  # fmt: skip
+    parser.add_argument("--no-keep-t0", action="store_true",
+                        help="stage 2: report the refined pose even when T0 has more inlier support "
+                             "(pose.keep_t0 false)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
 
 
@@ -138,7 +141,9 @@ def run_bundle(args: argparse.Namespace) -> int:
     spec = registrar.spec
     if args.no_t0_hypothesis:
         registrar.replace_pose_settings(t0_hypothesis=False)
-        spec = registrar.spec
+    if args.no_keep_t0:
+        registrar.replace_pose_settings(keep_t0=False)
+    spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:
         raise GripInputError(str(args.bundle), f"--stage {stage} asked of a stage-{registrar.stages} bundle",
@@ -185,7 +190,8 @@ def run_bundle(args: argparse.Namespace) -> int:
         "checkpoint_stage": registrar.stages,
         "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
         "split": args.split, "bench": str(args.bench), "solver": args.solver, "depth_mask": depth_mask,
-        "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "pairs_evaluated": len(indices),
+        "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
+        "pairs_evaluated": len(indices),
         "seconds": round(time.time() - t0, 2), "shard": args.shard,
     })  # fmt: skip
     report(summary, args.json)

@@ -26,7 +26,14 @@ from grip import geometry, preprocess
 from grip.bundle import DEFAULT_BUNDLE, Bundle, load_bundle
 from grip.errors import GripInputError
 from grip.onnx_split import SplitSession
-from grip.pipeline import Registration, StageResult, check_initial_pose, finish, match_and_solve
+from grip.pipeline import (
+    Registration,
+    StageResult,
+    check_initial_pose,
+    finish,
+    match_and_solve,
+    refine_result,
+)
 from grip.preprocess import Prepared
 from grip.spec import InferenceSpec
 
@@ -209,6 +216,7 @@ class Registrar:
         feats2, split = self.stage2_features(prep, feats1, T_init)
         prior = T_init if self.spec.pose.t0_hypothesis else None
         reg2 = match_and_solve(feats2, prep, self.spec, method=method, prior=prior, seed=seed, **masks)
+        reg2 = refine_result(reg2, T_init, prep, self.spec)
         timings.update(splat=split["splat"], stage2=split["total"] - split["splat"], matching=reg2.match_ms,
                        pose=reg2.pose_ms)  # fmt: skip
         timings["total"] = 1000.0 * (time.perf_counter() - t_start)

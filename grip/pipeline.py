@@ -4,11 +4,14 @@ grip.matching -> grip.pnp -> a :class:`StageResult` per stage, the acceptance ru
 
 Pixel thresholds are original-image pixels, or pixels at ``pose.reference_width`` scaled to the image
 (:func:`reference_scale`). With ``pose.coarse_prior`` (ours) a coarse pose solved on the matched
-(patch centre, node) pairs is the fine score-guided RANSAC's first hypothesis.
+(patch centre, node) pairs is the fine score-guided RANSAC's first hypothesis. With ``pose.keep_t0`` (ours,
+the default) stage 2's result keeps T0 unless the refined pose has more inliers on stage 2's
+correspondences (:func:`keep_initial_pose`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,7 +21,7 @@ import numpy as np
 from grip import geometry
 from grip.matching import Correspondences, coarse_correspondences, match
 from grip.metrics import MIN_CORRESPONDENCES
-from grip.pnp import solve_pnp
+from grip.pnp import pose_inliers, solve_pnp
 from grip.preprocess import Prepared, coarse_pixels, fine_pixels
 from grip.spec import Acceptance, InferenceSpec, PoseSettings
 
@@ -39,6 +42,10 @@ class StageResult:
     reason: str | None = None  # why PnP failed (None when it found a pose)
     pose_ms: float = 0.0  # PnP time
     match_ms: float = 0.0  # matching time
+    # stage 2 (keep_initial_pose): T0's inliers on these correspondences (None: not evaluated) and whether
+    # T0 was kept as the pose (it had at least the refined pose's support)
+    initial_pose_inliers: int | None = None
+    kept_initial_pose: bool = False
 
     @property
     def num_correspondences(self) -> int:
@@ -52,6 +59,11 @@ class StageResult:
 def reference_scale(reference_width: float | None, image_width: int) -> float:
     """Factor from thresholds stated at ``reference_width`` pixels wide to the original image (1 for None)."""
     return 1.0 if reference_width is None else image_width / float(reference_width)
+
+
+def pose_threshold(pose: PoseSettings, image_width: int) -> float:
+    """The PnP inlier threshold in original-image pixels of an image ``image_width`` pixels wide."""
+    return pose.reprojection_error * reference_scale(pose.reference_width, image_width)
 
 
 def solve_pose(
@@ -121,7 +133,7 @@ def match_and_solve(
     points = prep.pyramid.points[0][m.point_index].astype(np.float64)
     t_pose = time.perf_counter()
     pose = spec.pose
-    threshold = pose.reprojection_error * reference_scale(pose.reference_width, prep.image_hw[1])
+    threshold = pose_threshold(pose, prep.image_hw[1])
     if prior is None and pose.coarse_prior and (method or pose.method) in RANSAC_METHODS:
         prior = coarse_prior(m, prep, spec, threshold, seed=seed)
     T, inliers, reason = solve_pose(
@@ -130,6 +142,35 @@ def match_and_solve(
     done = time.perf_counter()
     return StageResult(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason,
                        1000.0 * (done - t_pose), 1000.0 * (t_pose - t))  # fmt: skip
+
+
+def keep_initial_pose(
+    result: StageResult, T0: np.ndarray, K: np.ndarray, threshold: float, *, keep: bool = True
+) -> StageResult:
+    """Stage 2's result with T0 (4, 4) ``T_camera_from_cloud`` evaluated on its correspondences by the
+    solver's inlier rule (grip.pnp.pose_inliers: reprojection error < ``threshold`` original-image pixels,
+    in front of the camera; K (3, 3) of the original image). With ``keep`` T0 and its inlier mask replace
+    the refined pose when T0's inlier count is >= the refined pose's (a failed PnP has 0), so stage 2 never
+    trades a pose for one with less support. score_ransac ranks by the scores but counts inliers unweighted,
+    so the count is its measure too. ``initial_pose_inliers`` is set either way."""
+    t = time.perf_counter()
+    T0 = np.asarray(T0, np.float64)
+    inl0 = pose_inliers(T0, result.points, result.pixels, K, threshold)
+    n0 = int(inl0.sum())
+    refined = result.num_inliers if result.T_camera_from_cloud is not None else 0
+    pose_ms = result.pose_ms + 1000.0 * (time.perf_counter() - t)
+    if keep and n0 >= refined:
+        return dataclasses.replace(result, T_camera_from_cloud=T0.copy(), num_inliers=n0, inliers=inl0,
+                                   reason=None, pose_ms=pose_ms, initial_pose_inliers=n0,
+                                   kept_initial_pose=True)  # fmt: skip
+    return dataclasses.replace(result, pose_ms=pose_ms, initial_pose_inliers=n0, kept_initial_pose=False)
+
+
+def refine_result(result: StageResult, T0: np.ndarray, prep: Prepared, spec: InferenceSpec) -> StageResult:
+    """:func:`keep_initial_pose` of stage 2's ``result`` from T0 under the spec's threshold and
+    ``pose.keep_t0`` (the one call the engine and the torch path share)."""
+    threshold = pose_threshold(spec.pose, prep.image_hw[1])
+    return keep_initial_pose(result, T0, prep.K, threshold, keep=spec.pose.keep_t0)
 
 
 def accept(result: StageResult, rule: Acceptance) -> tuple[bool, str | None]:
@@ -166,6 +207,8 @@ class Registration:
     reason: str | None
     timings_ms: dict[str, float | None] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
+    hypotheses: int = 1  # T0 hypotheses stage 2 refined (0 when it did not run)
+    chosen_hypothesis: int = 0  # the one whose result this is (0-based; 0 = stage 1's best pose)
 
     @property
     def T_camera_from_cloud(self) -> np.ndarray | None:
@@ -179,6 +222,11 @@ class Registration:
     @property
     def inlier_ratio(self) -> float:
         return self.final.inlier_ratio
+
+    @property
+    def kept_initial_pose(self) -> bool:
+        """Stage 2 kept T0 as the pose (grip.pipeline.keep_initial_pose); False when stage 2 did not run."""
+        return bool(self.refined and self.final.kept_initial_pose)
 
 
 def finish(

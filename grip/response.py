@@ -4,12 +4,15 @@ checkpoint), ``grip eval``'s per-pair poses and the HTTP service all call :func:
     {"success", "reason" (only when it failed), "pose": {"T_camera_from_cloud", "rotation", "translation",
      "quaternion_wxyz"} | null, "num_correspondences", "num_inliers", "inlier_ratio",
      "correspondences": {"pixels", "points", "scores", "inlier"}, "stage1": {"pose", "num_correspondences",
-     "num_inliers"} | null, "timings_ms": {grip.pipeline.TIMING_KEYS}, "model": {"name", "version", "sha256",
-     "stage"}}
+     "num_inliers"} | null, "stage2": {"initial_pose", "initial_pose_inliers", "kept_initial_pose",
+     "hypotheses", "chosen_hypothesis"} | null, "timings_ms": {grip.pipeline.TIMING_KEYS}, "model": {"name",
+     "version", "sha256", "stage"}}
 
 ``pose`` is null unless the registration passed the acceptance rule (docs/engine.md); ``num_inliers`` and
 ``inlier_ratio`` are those of the final PnP either way. ``stage1`` is stage 1's PnP (T0), null when an
-initial pose was given.
+initial pose was given. ``stage2`` (an extra beside DESIGN §5's fields; null when stage 2 did not run) is
+the T0 the reported result was refined from, its inliers on stage 2's correspondences, whether it was kept
+as the pose (grip.pipeline.keep_initial_pose), and how many T0 hypotheses stage 2 refined / which one won.
 """
 
 from __future__ import annotations
@@ -42,6 +45,20 @@ def stage_summary(result: StageResult | None) -> dict[str, Any] | None:
         "pose": pose_json(result.T_camera_from_cloud),
         "num_correspondences": result.num_correspondences,
         "num_inliers": int(result.num_inliers),
+    }
+
+
+def stage2_summary(reg: Registration) -> dict[str, Any] | None:
+    """The ``stage2`` object (module doc), None when stage 2 did not run."""
+    if not reg.refined:
+        return None
+    n0 = reg.final.initial_pose_inliers
+    return {
+        "initial_pose": pose_json(reg.T_init),
+        "initial_pose_inliers": None if n0 is None else int(n0),
+        "kept_initial_pose": bool(reg.kept_initial_pose),
+        "hypotheses": int(reg.hypotheses),
+        "chosen_hypothesis": int(reg.chosen_hypothesis),
     }
 
 
@@ -80,6 +97,7 @@ def registration_json(
     if return_correspondences:
         out["correspondences"] = correspondences_json(reg.final, max_correspondences)
     out["stage1"] = stage_summary(reg.stage1)
+    out["stage2"] = stage2_summary(reg)
     out["timings_ms"] = {k: None if v is None else round(float(v), 3) for k, v in timings.items()}
     out["model"] = dict(reg.model)
     return out

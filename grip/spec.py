@@ -27,6 +27,10 @@ class PoseSettings:
     reference_width: float | None = None
     coarse_prior: bool = False  # solve a coarse pose on the matched (patch centre, node) pairs first
     t0_hypothesis: bool = True  # stage 2: score T0 as the first RANSAC hypothesis
+    # stage 2: keep T0 (with its inliers) unless the refined pose has more inlier support on stage 2's
+    # correspondences (grip.pipeline.keep_initial_pose). A manifest without the key reads True; the key is
+    # written only when False (spec_to_json), so the manifests of models with the default are unchanged
+    keep_t0: bool = True
 
 
 @dataclass(frozen=True)
@@ -73,9 +77,11 @@ class InferenceSpec:
 
 
 def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
-    """JSON-friendly dict (tuples become lists)."""
+    """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False)."""
     out = dataclasses.asdict(spec)
     out["pyramid"]["neighbor_limits"] = list(spec.pyramid.neighbor_limits)
+    if spec.pose.keep_t0:  # the default, also what a manifest without the key means (PoseSettings)
+        del out["pose"]["keep_t0"]
     return out
 
 

@@ -36,6 +36,8 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     net, cfg, card = load_any_checkpoint(args.checkpoint)
     if args.no_t0_hypothesis:
         cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
+    if args.no_keep_t0:
+        cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, keep_t0=False))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -76,6 +78,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
         "split": args.split, "bench": str(args.bench), "solver": args.solver,
         "depth_mask": depth_mask, "t0_hypothesis": stage == 2 and cfg.pnp.t0_hypothesis,
+        "keep_t0": stage == 2 and cfg.pnp.keep_t0,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "step": card.get("step"), "shard": args.shard,
     })  # fmt: skip

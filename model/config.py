@@ -190,6 +190,9 @@ class PnPConfig:
     # stage 2 with score_ransac: T0 is scored as the first RANSAC hypothesis and kept unless a sampled pose
     # explains the refined correspondences better (ours, not the paper's; grip eval --no-t0-hypothesis)
     t0_hypothesis: bool = True
+    # stage 2: keep T0 unless the refined pose has more PnP inliers on stage 2's correspondences (ours;
+    # grip.pipeline.keep_initial_pose, grip eval --no-keep-t0)
+    keep_t0: bool = True
 
 
 @dataclass(frozen=True)

@@ -128,7 +128,7 @@ def inference_spec(cfg: ModelConfig) -> InferenceSpec:
     else grip.spec.Acceptance's defaults."""
     ic, pc, pn = cfg.image, cfg.point, cfg.pnp
     pose = PoseSettings(pn.method, pn.max_iterations, pn.reprojection_error, pn.reference_width,
-                        pn.coarse_prior, pn.t0_hypothesis)  # fmt: skip
+                        pn.coarse_prior, pn.t0_hypothesis, pn.keep_t0)  # fmt: skip
     acceptance = Acceptance(**(cfg.extra.get("acceptance") or {}))
     return InferenceSpec(ic.input_height, ic.input_width, ic.coarse_stride, ic.fine_stride, pc.pyramid(),
                          cfg.matching, pose, acceptance, pc.test_points)  # fmt: skip

@@ -20,9 +20,9 @@ import torch
 
 from grip import metrics
 from grip.errors import GripInputError
-from grip.pipeline import check_initial_pose, perturbed_pose
+from grip.pipeline import check_initial_pose, perturbed_pose, refine_result
 from model.config import ModelConfig, config_from_dict
-from model.data import Sample
+from model.data import Sample, inference_spec
 from model.inference import (
     Registration,
     checkpoint_stage,
@@ -88,6 +88,7 @@ def register_sample_stage2(
     timings["stage2"] = 1000.0 * (time.perf_counter() - t)  # the network, the splat inside
     prior = T_init if cfg.pnp.t0_hypothesis else None
     reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
+    reg2 = refine_result(reg2, T_init, sample, inference_spec(cfg))  # keep T0 unless refined has more support
     timings.update(matching=reg2.match_ms, pose=reg2.pose_ms)
     return Stage2Registration(reg2, reg1, T_init, True, timings)
 

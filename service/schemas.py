@@ -63,6 +63,14 @@ class Stage1Out(BaseModel):
     num_inliers: int
 
 
+class Stage2Out(BaseModel):
+    initial_pose: Pose | None = Field(description="the T0 stage 2 refined (stage 1's pose or initial_pose)")
+    initial_pose_inliers: int | None = Field(description="T0's PnP inliers on stage 2's correspondences")
+    kept_initial_pose: bool = Field(description="T0 kept: the refined pose had no more inliers")
+    hypotheses: int = Field(description="T0 hypotheses refined (options.hypotheses, fewer if fewer modes)")
+    chosen_hypothesis: int = Field(description="0-based index of the reported one (0: stage 1's best pose)")
+
+
 class ModelInfo(BaseModel):
     model_config = ConfigDict(extra="allow", protected_namespaces=())
     name: str
@@ -90,6 +98,13 @@ REGISTER_EXAMPLE = {
         "inlier": [True, True],
     },  # fmt: skip
     "stage1": {"pose": _POSE_EXAMPLE, "num_correspondences": 2, "num_inliers": 2},
+    "stage2": {
+        "initial_pose": _POSE_EXAMPLE,
+        "initial_pose_inliers": 2,
+        "kept_initial_pose": False,
+        "hypotheses": 1,
+        "chosen_hypothesis": 0,
+    },  # fmt: skip
     "timings_ms": {
         "decode": 6.1,
         "preprocess": 127.7,
@@ -117,6 +132,11 @@ class RegisterResponse(BaseModel):
         None, description="absent with return_correspondences false"
     )
     stage1: Stage1Out | None = Field(description="stage 1's pose (T0); null with an initial_pose")
+    stage2: Stage2Out | None = Field(
+        None,
+        description="the refinement (extra field): T0, its support, "
+        "whether it was kept, the hypotheses; null when stage 2 did not run",
+    )
     timings_ms: dict[str, float | None]
     model: ModelInfo
 

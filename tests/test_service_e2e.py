@@ -28,7 +28,7 @@ from grip.cli import main  # noqa: E402
 
 pytestmark = [pytest.mark.torch]
 RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "correspondences",
-                 "stage1", "timings_ms", "model"}  # fmt: skip
+                 "stage1", "stage2", "timings_ms", "model"}  # fmt: skip
 HTTP_TIMINGS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total"}
 
 

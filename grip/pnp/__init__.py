@@ -369,6 +369,23 @@ def solve_pnp(
     return _finish(method, ok, T, X, uv, Km, thr, min_inliers, iterations, reason, t0, timings, e2)
 
 
+def pose_inliers(
+    T_camera_from_cloud: np.ndarray, points3d: np.ndarray, pixels: np.ndarray, K: np.ndarray,
+    reprojection_error: float,
+) -> np.ndarray:  # fmt: skip
+    """The inlier rule of every method (module doc) for a given pose: (N,) bool, reprojection error of
+    points3d (N,3) under T_camera_from_cloud (4,4) against pixels (N,2) below ``reprojection_error`` px and
+    in front of the camera. Non-finite inputs are outliers."""
+    T = np.asarray(T_camera_from_cloud, np.float64)
+    X = np.asarray(points3d, np.float64).reshape(-1, 3)
+    uv = np.asarray(pixels, np.float64).reshape(-1, 2)
+    if len(X) == 0 or not np.all(np.isfinite(T)):
+        return np.zeros(len(X), dtype=bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        e2 = reprojection_sq(T, X, uv, np.asarray(K, np.float64))
+        return np.nan_to_num(e2, nan=np.inf) < float(reprojection_error) ** 2
+
+
 def _ransac_reason(inliers: np.ndarray, min_inliers: int, n: int, cost: float) -> str:
     if not math.isfinite(cost):
         return "RANSAC found no pose with points in front of the camera"

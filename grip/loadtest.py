@@ -85,11 +85,11 @@ def _is_loopback(address: str) -> bool:
     return ip.is_loopback
 
 
-def check_loopback(url: str, resolve: Callable[..., list] = socket.getaddrinfo) -> str:
+def check_loopback(url: str, resolve: Callable[..., list] | None = None) -> str:
     """Refuse a URL whose host does not resolve only to loopback addresses (127.0.0.0/8, ::1); return the
     base URL pinned to the first resolved address (``http://localhost:8000`` -> ``http://127.0.0.1:8000``) so
     that the requests go to the address that was checked. Only name resolution happens here (``resolve`` is
-    ``socket.getaddrinfo``'s signature, replaceable in tests). Raises GripInputError with one line."""
+    ``socket.getaddrinfo`` unless given, with its signature). Raises GripInputError with one line."""
     parts = urlsplit(str(url))
     if parts.scheme not in ("http", "https") or not parts.hostname:
         raise GripInputError("--url", f"expected http://HOST:PORT, got {url!r}")
@@ -101,7 +101,7 @@ def check_loopback(url: str, resolve: Callable[..., list] = socket.getaddrinfo) 
         raise GripInputError("--url", f"bad port in {url!r}") from None
     host = parts.hostname
     try:
-        infos = resolve(host, port, type=socket.SOCK_STREAM)
+        infos = (resolve or socket.getaddrinfo)(host, port, type=socket.SOCK_STREAM)
     except (socket.gaierror, UnicodeError, OSError) as exc:
         raise GripInputError(
             "--url", f"cannot resolve {host!r} ({exc}); only loopback targets are allowed"

@@ -10,12 +10,20 @@ agree up to the graphs' float error. A stage-2 model's default ``--stage 2`` rep
 the ground truth moved by a rotation of exactly DEG degrees (random axis through the cloud centre) and a
 translation of exactly CM cm (random direction), seeded per pair by (``--noise-seed``, pair index), instead
 of stage 1's T0 (the robustness curve).
+
+Stage 2 also reports its T0 beside its own result (:func:`add_t0`): per pair ``"T0": {"rmse", "registered",
+"RRE", "RTE", "num_inliers"}`` (T0's PnP inliers on stage 2's correspondences) and ``"kept_initial_pose"``,
+and a top-level ``"T0": {"mean": {"RR", "RRE", "RTE", "RRE_median", "RTE_median", "pairs", "kept"},
+"scenes": {name: {"RR", "pairs"}}, "rr_curve": {"2": rr, ...}}`` with a T0 row in the printed table (the
+DESIGN §5 keys are unchanged). T0 is the pose stage 2 starts from: stage 1's PnP pose (None when it
+failed: not registered), or the ``--initial-pose-noise`` pose.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -103,10 +111,92 @@ def initial_pose_config(noise: tuple[float, float] | None, seed: int, init_rmse:
     }  # fmt: skip
 
 
+def t0_pair(
+    scene: str, T_gt: np.ndarray, T0: np.ndarray | None, eval_points: np.ndarray,
+    num_inliers: int | None = None, kept: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    """The per-pair ``T0`` entry of a stage-2 eval: T0 (4, 4) or None against the ground truth (4, 4) on the
+    RMSE points (N, 3) -> {"rmse" (null: no T0), "registered", "RRE", "RTE", "num_inliers"}; the scene and
+    ``kept`` ride along for :func:`t0_summary` (popped there)."""
+    from grip import metrics
+
+    n = None if num_inliers is None else int(num_inliers)
+    out: dict[str, Any] = {"scene": scene, "rmse": None, "registered": False, "RRE": None, "RTE": None,
+                           "num_inliers": n, "kept": bool(kept)}  # fmt: skip
+    if T0 is not None and np.all(np.isfinite(T0)):
+        T0, T_gt = np.asarray(T0, np.float64), np.asarray(T_gt, np.float64)
+        rmse = metrics.registration_rmse(eval_points, T_gt, T0)
+        out.update(rmse=float(rmse), registered=bool(rmse < metrics.RR_THRESHOLD),
+                   RRE=metrics.rotation_error_deg(T_gt[:3, :3], T0[:3, :3]),
+                   RTE=metrics.translation_error(T_gt[:3, 3], T0[:3, 3]))  # fmt: skip
+    return out
+
+
+def primary_t0_inliers(reg: Any) -> int | None:
+    """The inliers of stage 2's first T0 (stage 1's pose / the initial pose) on the correspondences stage 2
+    found from it; None when stage 2 did not run."""
+    if not reg.refined:
+        return None
+    runs = getattr(reg, "runs", None) or [reg.final]
+    return runs[0].initial_pose_inliers
+
+
+def t0_summary(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """{"mean", "scenes", "rr_curve"} of T0 from :func:`t0_pair` entries (the stage-2 metrics' protocol: RR
+    per scene, then the mean over scenes; RRE / RTE over the registered T0)."""
+    from grip import metrics
+
+    results = [metrics.PairResult(e["scene"], "", "", 0, 0.0, math.inf if e["rmse"] is None else e["rmse"],
+                                  e["RRE"], e["RTE"]) for e in entries]  # fmt: skip
+    scenes = {}
+    for r in results:
+        scenes.setdefault(r.scene, []).append(r)
+    per_scene = {name: metrics.scene_metrics(rs) for name, rs in scenes.items()}
+    keys = ("RR", "RRE", "RTE", "RRE_median", "RTE_median")
+    mean: dict[str, Any] = {}
+    for k in keys:
+        vals = [s[k] for s in per_scene.values() if s[k] is not None]
+        mean[k] = float(np.mean(vals)) if vals else None
+    mean.update(pairs=len(entries), kept=int(sum(bool(e.get("kept")) for e in entries)))
+    return {"mean": mean, "scenes": {n: {"RR": s["RR"], "pairs": s["pairs"]} for n, s in per_scene.items()},
+            "rr_curve": metrics.rr_curve(results)}  # fmt: skip
+
+
+def add_t0(summary: dict[str, Any], entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Attach the T0 block (module doc) to an eval summary whose ``pairs`` are in the order of ``entries``."""
+    summary["T0"] = t0_summary(entries)
+    for pair, e in zip(summary["pairs"], entries):
+        pair["kept_initial_pose"] = bool(e["kept"])
+        pair["T0"] = {k: e[k] for k in ("rmse", "registered", "RRE", "RTE", "num_inliers")}
+    return summary
+
+
+def t0_entries_from_pairs(pairs: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
+    """The :func:`t0_pair` entries back from an eval JSON's pairs (merging shards), None if they have none."""
+    if not pairs or any("T0" not in p for p in pairs):
+        return None
+    return [{**p["T0"], "scene": p["scene"], "kept": p.get("kept_initial_pose", False)} for p in pairs]
+
+
+def format_t0(t0: dict[str, Any]) -> str:
+    """The T0 rows of the printed table."""
+    m = t0["mean"]
+
+    def f(x: float | None, spec: str) -> str:
+        return "-" if x is None else format(x, spec)
+
+    curve = "  ".join(f"{k}:{f(v, '.1f')}" for k, v in t0["rr_curve"].items())
+    return (f"T0 (stage 2's initial pose): RR {f(m['RR'], '.1f')} %  RRE {f(m['RRE'], '.2f')}  "
+            f"RTE {f(m['RTE'], '.3f')}  (stage 2 kept T0 on {m['kept']} of {m['pairs']} pairs)\n"
+            f"T0 RR curve (RMSE < t cm): {curve}")  # fmt: skip
+
+
 def report(summary: dict[str, Any], out: Path | None) -> None:
     from grip import metrics
 
     print(metrics.format_table(summary))
+    if summary.get("T0"):
+        print(format_t0(summary["T0"]))
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(summary, indent=1))
@@ -155,7 +245,7 @@ def run_bundle(args: argparse.Namespace) -> int:
     n = len(pairs) if args.limit is None else min(args.limit, len(pairs))
     indices = pair_indices(n, args.shard)
     depth_mask = not args.no_depth_mask
-    results, init_rmse = [], []
+    results, init_rmse, t0_entries = [], [], []
     t0 = time.time()
     bench = Path(args.bench)
     for i in tqdm(indices, desc=f"eval {args.split}", file=sys.stderr, disable=None, mininterval=5.0):
@@ -184,6 +274,10 @@ def run_bundle(args: argparse.Namespace) -> int:
             *names, final.pixels, final.points, depth, pair.K, pair.T_camera_from_cloud,
             final.T_camera_from_cloud, prep.eval_points,
         ))  # fmt: skip
+        if stage == 2:
+            T0 = T_init if T_init is not None else reg.stage1.T_camera_from_cloud
+            t0_entries.append(t0_pair(pair.scene, pair.T_camera_from_cloud, T0, prep.eval_points,
+                                      primary_t0_inliers(reg), reg.kept_initial_pose))  # fmt: skip
     model = registrar.model
     summary = metrics.aggregate(results, config={
         "bundle": str(args.bundle), "model": model["name"], "model_version": model["version"], "stage": stage,
@@ -194,5 +288,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "pairs_evaluated": len(indices),
         "seconds": round(time.time() - t0, 2), "shard": args.shard,
     })  # fmt: skip
+    if stage == 2:
+        add_t0(summary, t0_entries)
     report(summary, args.json)
     return 0

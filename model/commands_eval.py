@@ -15,7 +15,17 @@ import sys
 import time
 from pathlib import Path
 
-from grip.commands_eval import SOLVERS, initial_pose_config, pair_indices, parse_noise, report
+from grip.commands_eval import (
+    SOLVERS,
+    add_t0,
+    initial_pose_config,
+    pair_indices,
+    parse_noise,
+    primary_t0_inliers,
+    report,
+    t0_entries_from_pairs,
+    t0_pair,
+)
 from grip.errors import GripInputError
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
@@ -28,7 +38,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     from grip import metrics
     from model.data import PairDataset
     from model.inference import checkpoint_stage, pair_result, register_sample
-    from model.inference_stage2 import evaluate_sample_stage2, load_any_checkpoint, perturbed_sample_pose
+    from model.inference_stage2 import load_any_checkpoint, perturbed_sample_pose, register_sample_stage2
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -52,7 +62,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     indices = pair_indices(n, args.shard)
     method = SOLVERS[args.solver]
     depth_mask = not args.no_depth_mask
-    results, init_rmse = [], []
+    results, init_rmse, t0_entries = [], [], []
     t0 = time.time()
     import numpy as np
 
@@ -69,10 +79,13 @@ def run_checkpoint(args: argparse.Namespace) -> int:
             init_rmse.append(
                 metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T_init)
             )
-        result, _ = evaluate_sample_stage2(
-            net, sample, cfg, method=method, initial_pose=T_init, use_depth_mask=depth_mask
-        )
-        results.append(result)
+        reg = register_sample_stage2(net, sample, cfg, initial_pose=T_init, method=method,
+                                     use_depth_mask=depth_mask)  # fmt: skip
+        results.append(pair_result(sample, reg.final))
+        T0 = T_init if T_init is not None else reg.stage1.T_camera_from_cloud
+        kept = reg.refined and reg.final.kept_initial_pose
+        t0_entries.append(t0_pair(sample.scene, sample.T_camera_from_cloud, T0, sample.eval_points,
+                                  primary_t0_inliers(reg), kept))  # fmt: skip
     summary = metrics.aggregate(results, config={
         "checkpoint": str(args.checkpoint), "model": cfg.name, "stage": stage, "checkpoint_stage": ckpt_stage,
         "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
@@ -82,6 +95,8 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "step": card.get("step"), "shard": args.shard,
     })  # fmt: skip
+    if stage == 2:
+        add_t0(summary, t0_entries)
     report(summary, args.json)
     return 0
 
@@ -97,8 +112,11 @@ def merge(out: Path, inputs: list[Path]) -> dict:
         config = dict(data.get("config", {}))
     config.update(shard=None, merged_from=[str(p) for p in inputs], pairs_evaluated=len(pairs))
     summary = metrics.aggregate(pairs, config=config)
+    entries = t0_entries_from_pairs(pairs)
+    if entries is not None:
+        add_t0(summary, entries)
     Path(out).write_text(json.dumps(summary, indent=1))
-    print(metrics.format_table(summary))
+    report(summary, None)
     return summary
 
 

@@ -207,6 +207,11 @@ def test_eval_bundle_equals_eval_checkpoint(bundles, checkpoints, bench, tmp_pat
         assert abs((a["mean"][key] or 0.0) - (b["mean"][key] or 0.0)) <= 0.5
     assert [p["num_correspondences"] for p in a["pairs"]] == [p["num_correspondences"] for p in b["pairs"]]
     assert a["config"]["stage"] == 2 and a["config"]["bundle"] == str(bundles["stage2"][1])
+    # T0 beside stage 2 (grip.commands_eval.add_t0) on both paths: the same T0 from the same stage 1
+    assert set(a["T0"]) == set(b["T0"]) == {"mean", "scenes", "rr_curve"}
+    assert a["T0"]["mean"]["RR"] == b["T0"]["mean"]["RR"] and a["T0"]["rr_curve"] == b["T0"]["rr_curve"]
+    assert [p["T0"]["registered"] for p in a["pairs"]] == [p["T0"]["registered"] for p in b["pairs"]]
+    assert [p["kept_initial_pose"] for p in a["pairs"]] == [p["kept_initial_pose"] for p in b["pairs"]]
     noisy = tmp_path / "noisy.json"
     args = [
         "eval",
@@ -218,8 +223,10 @@ def test_eval_bundle_equals_eval_checkpoint(bundles, checkpoints, bench, tmp_pat
         "2,5",
     ]
     assert main([*args, "--json", str(noisy)]) == 0
-    cfg_noise = json.loads(noisy.read_text())["config"]["initial_pose"]
+    noisy_json = json.loads(noisy.read_text())
+    cfg_noise = noisy_json["config"]["initial_pose"]
     assert cfg_noise["source"] == "ground_truth_noise" and cfg_noise["registered_percent"] == 100.0
+    assert noisy_json["T0"]["mean"]["RR"] == 100.0  # RR(T0) is the share of registered initial poses
     assert main(["eval", "--bundle", str(bundles["stage1"][1]), "--bench", str(bench), "--stage", "2"]) == 2
 
 

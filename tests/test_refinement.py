@@ -207,3 +207,54 @@ def test_an_old_manifest_without_the_key_loads_with_keep_t0(tmp_path):
     (dst / "manifest.json").write_text(json.dumps(m))
     assert load_bundle(dst).spec.pose.keep_t0 is False
     assert load_bundle(DEFAULT_BUNDLE).spec.pose.keep_t0 is True
+
+
+# ----------------------------------------------------------------------------- grip eval: RR(T0)
+def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
+    from grip import metrics
+    from grip.benchmark import load_pairs
+    from grip.cli import main
+    from grip.pipeline import perturbed_pose
+    from grip.preprocess import prepare
+    from model.commands_eval import merge
+
+    out = tmp_path / "eval.json"
+    args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1",
+            "--initial-pose-noise", "2,5"]  # fmt: skip
+    capsys.readouterr()
+    assert main([*args, "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert set(data) == {"mean", "scenes", "rr_curve", "pairs", "config", "T0"}  # DESIGN §5's keys + T0
+    assert set(data["mean"]) >= {"IR", "FMR", "RR", "RRE", "RTE"}
+    t0 = data["T0"]
+    assert t0["mean"]["RR"] == 100.0 and t0["mean"]["pairs"] == len(data["pairs"]) == 2
+    assert set(t0["rr_curve"]) == set(data["rr_curve"]) and t0["rr_curve"]["10"] == 100.0
+    assert set(t0["scenes"]) == set(data["scenes"])
+    assert "T0 (stage 2's initial pose): RR 100.0 %" in printed and "T0 RR curve" in printed
+    spec = load_pairs(bench, "test")
+    for i, (pair, entry) in enumerate(zip(spec, data["pairs"])):
+        from grip.bundle import load_bundle
+
+        prep = prepare(pair.read_image(), pair.read_cloud(), pair.K, load_bundle(DEFAULT_BUNDLE).spec)
+        pts = prep.eval_points
+        T0 = perturbed_pose(pair.T_camera_from_cloud, pts.mean(axis=0), np.random.default_rng([0, i]), 2.0,
+                            0.05, exact=True)  # fmt: skip
+        assert entry["T0"]["rmse"] == pytest.approx(
+            metrics.registration_rmse(pts, pair.T_camera_from_cloud, T0)
+        )
+        assert entry["T0"]["registered"] and isinstance(entry["T0"]["num_inliers"], int)
+        if entry["kept_initial_pose"]:  # the reported pose is T0 itself
+            assert entry["rmse"] == pytest.approx(entry["T0"]["rmse"])
+            np.testing.assert_allclose(entry["T_camera_from_cloud_est"], T0)
+    assert t0["mean"]["kept"] == sum(p["kept_initial_pose"] for p in data["pairs"])
+    shards = []
+    for k in range(2):
+        shards.append(tmp_path / f"s{k}.json")
+        assert main([*args, "--shard", f"{k}/2", "--json", str(shards[-1])]) == 0
+    merged = merge(tmp_path / "merged.json", shards)
+    assert merged["T0"]["mean"] == t0["mean"] and merged["T0"]["rr_curve"] == t0["rr_curve"]
+    stage1 = tmp_path / "stage1.json"
+    assert main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1", "--stage",
+                 "1", "--json", str(stage1)]) == 0  # fmt: skip
+    assert "T0" not in json.loads(stage1.read_text())  # stage 1 has no T0 to report

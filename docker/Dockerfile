@@ -13,6 +13,8 @@ ARG BASE_IMAGE=debian:bookworm-slim
 
 # ---- builder: the wheel, installed into /opt/venv with the runtime dependencies -------------------------
 FROM ${BASE_IMAGE} AS builder
+# Unpinned apt packages on purpose: the Debian release fixes python3's minor version, security updates roll.
+# hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \
     && apt-get clean && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin
@@ -34,16 +36,18 @@ RUN --mount=type=secret,id=pip_cert \
 # Trim what a server never runs (about 110 MB; docs/deploy.md has the sizes): the packages' own test suites,
 # onnx's backend test data, the installers, and onnxruntime's C-API library (the Python binding is linked
 # statically and never loads it; the import check below and the smoke test's registration prove the rest).
+# (WORKDIR /tmp: the import check must see the installed packages, not the sources in /src.)
+WORKDIR /tmp
 RUN SP="$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" \
     && find "$SP" -depth -type d -name tests -exec rm -rf {} + \
     && rm -rf "$SP"/onnx/backend/test/data "$SP"/onnxruntime/capi/libonnxruntime.so.* \
     && pip uninstall -y setuptools pip \
-    && cd /tmp \
     && python -c "import grip.engine, grip.client, service.app, onnxruntime, cv2, scipy.spatial" \
     && if python -c "import torch" 2>/dev/null; then echo "torch must not be in the runtime image" >&2; exit 1; fi
 
 # ---- runtime: Debian's python3, the venv, the bundle, a non-root user ---------------------------------
 FROM ${BASE_IMAGE} AS runtime
+# hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends python3 \
     && apt-get clean && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin \

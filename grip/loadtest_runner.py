@@ -6,7 +6,7 @@ Payload sources (``--pairs``):
 - ``sun3d``: the three real SUN3D frames of tests/fixtures/real, each frame's 640x480 image against the depth
   of the other two fused in the world frame (every 2nd pixel; ~136k points, grip.demo.sun3d_pair): 3 pairs;
 - ``synth``: one synthetic room (grip.synth, seed 7) at 320x240, frames 1 and 2 of a 4-frame path each against
-  frames k - 1 and k + 1 fused (~19k points): 2 pairs, rendered in a few seconds;
+  frames k - 1 and k + 1 fused (~37k points): 2 pairs, rendered in a few seconds;
 - ``--bench BENCH[:SPLIT[:N]]``: the first N pairs of a benchmark split (grip.benchmark.load_pairs).
 
 Each payload is the complete multipart body of ``POST /register`` (image PNG as stored or encoded once, cloud

@@ -323,6 +323,33 @@ def test_without_the_serve_extra_the_command_says_so(tmp_path):
     assert "needs the serve extra" in res.stderr and "'httpx'" in res.stderr and "Traceback" not in res.stderr
 
 
+# ----------------------------------------------------------------------------- payloads
+def test_payloads_are_complete_multipart_bodies(bench):
+    pytest.importorskip("httpx")
+    from grip.benchmark import load_pairs
+    from grip.loadtest_runner import bench_pairs, build_payloads
+
+    payloads = build_payloads(["synth"], [f"{bench}:test:1"], correspondences=False)
+    first = load_pairs(bench, "test")[0]
+    assert [p.name for p in payloads] == ["synth-1", "synth-2", f"{bench.name}:{first.image.stem}"]
+    for p in payloads:
+        assert p.content_type.startswith("multipart/form-data; boundary=")
+        boundary = p.content_type.split("boundary=")[1].encode()
+        assert p.body.count(b"--" + boundary) == 5  # image, cloud, intrinsics, options and the closing one
+        assert (
+            b"\x89PNG" in p.body and b"\x93NUMPY" in p.body and b'"return_correspondences": false' in p.body
+        )
+    synth = payloads[0]
+    assert synth.image_hw == (240, 320) and 5000 < synth.points < 40000
+    assert payloads[2].image_hw == (128, 160)
+    assert len(bench_pairs(str(bench))) == 2  # the default split (test) and N (4): all the toy test pairs
+    for bad in (f"{bench}:test:x", f"{bench}:test:0", f"{bench}:test:1:2"):
+        with pytest.raises(GripInputError, match="--bench"):
+            bench_pairs(bad)
+    with pytest.raises(GripInputError, match="no such split"):
+        bench_pairs(f"{bench}:nosplit")
+
+
 # ----------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):

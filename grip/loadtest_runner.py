@@ -43,6 +43,8 @@ from grip.loadtest import (
     stage_means,
 )
 
+SCRAPE_TIMEOUT_S = 10.0  # /metrics, /readyz, /version: not bound by --timeout, which is for registrations
+
 
 @dataclass(frozen=True)
 class Payload:
@@ -206,7 +208,7 @@ async def run_level(client: httpx.AsyncClient, payloads: Sequence[Payload], conc
 async def scrape(client: httpx.AsyncClient) -> Samples | None:
     """``/metrics`` parsed (grip.loadtest.parse_prometheus), or None when it cannot be had."""
     try:
-        response = await client.get("/metrics")
+        response = await client.get("/metrics", timeout=SCRAPE_TIMEOUT_S)
         return parse_prometheus(response.text) if response.status_code == 200 else None
     except (httpx.HTTPError, ValueError):
         return None
@@ -234,7 +236,7 @@ async def wait_ready(client: httpx.AsyncClient, url: str, limit_s: float) -> Non
     deadline = time.monotonic() + limit_s
     while True:
         try:
-            response = await client.get("/readyz", timeout=5.0)
+            response = await client.get("/readyz", timeout=SCRAPE_TIMEOUT_S)
         except httpx.HTTPError as exc:
             raise GripError(
                 f"cannot reach {url} ({type(exc).__name__}: {exc or 'no answer'}); is grip serve running?"
@@ -327,7 +329,7 @@ async def _main(base_url: str, levels: Sequence[int], args: argparse.Namespace) 
         payloads = build_payloads(args.pair_sources, args.bench, not args.no_correspondences)
         version = None
         try:
-            r = await client.get("/version")
+            r = await client.get("/version", timeout=SCRAPE_TIMEOUT_S)
             version = r.json() if r.status_code == 200 else None
         except (httpx.HTTPError, ValueError):
             pass

@@ -372,7 +372,8 @@ def _is_png(path: Path) -> bool:
 
 
 @pytest.mark.slow
-def test_load_test_end_to_end(server, tmp_path, capsys):
+def test_load_test_end_to_end(server, tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("GRIP_API_KEY", raising=False)  # --api-key's default
     out, png = tmp_path / "lt.json", tmp_path / "lt.png"
     args = ["loadtest", "--url", server.url, "--pairs", "sun3d", "--no-progress", "--api-key", "k3y"]
     assert main([*args, "--concurrency", "1,2", "--requests", "3", "--duration", "60", "--json", str(out),
@@ -453,13 +454,22 @@ def test_soak_samples_the_server_rss(server, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_real_scrape_parses_like_prometheus_client(server):
-    """After the load tests above: the stage histograms are filled."""
+    """A scrape after a registration (the stage histograms filled)."""
     import httpx
 
+    from grip.loadtest_runner import encode_payload, sun3d_pairs
+
+    name, image, cloud, K = sun3d_pairs()[0]
+    payload = encode_payload(name, image, cloud, K, {"seed": 0})
+    headers = {"Content-Type": payload.content_type, "Authorization": "Bearer k3y"}
+    assert (
+        httpx.post(server.url + "/register", content=payload.body, headers=headers, timeout=120).status_code
+        == 200
+    )
     text = httpx.get(server.url + "/metrics").text
     got = loadtest.parse_prometheus(text)
     assert got == _prometheus_reference(text) and len(got) > 150
-    assert loadtest.metric_value(got, "grip_stage_duration_seconds_bucket", stage="stage1", le="+Inf") >= 6
+    assert loadtest.metric_value(got, "grip_stage_duration_seconds_bucket", stage="stage1", le="+Inf") >= 1
     assert (
         loadtest.metric_value(got, loadtest.RSS_METRIC) > 50e6
     )  # the process collector (service/metrics.py)

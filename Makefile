@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format demo clean
+.PHONY: venv test test-fast lint format demo clean docker docker-test
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -32,6 +32,14 @@ format: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m grip.demo
+
+# The service image (docs/deploy.md): docker/build.sh starts a private engine and bootstraps the base image
+# when needed; docker-test also lints, runs and smoke-tests it (docker/smoke_test.sh, CI runs it too).
+docker:
+	docker/build.sh
+
+docker-test: $(STAMP)
+	docker/smoke_test.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

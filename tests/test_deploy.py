@@ -218,8 +218,12 @@ def test_dockerfile_healthcheck_env_and_bundle():
 
 def test_dockerfile_has_no_torch_and_no_secret_in_layers():
     installs = [a for w, a in INSTRUCTIONS if w == "RUN" and "pip install" in a]
-    assert installs and all("[serve]" in a and "train" not in a and "torch" not in a.split("if python")[0]
-                            for a in installs)  # fmt: skip
+    assert len(installs) == 2, "the dependencies layer, then the wheel"
+    deps, wheel = installs
+    assert "p['dependencies'] + p['optional-dependencies']['serve']" in deps  # the runtime + serve lists only
+    assert '"$(ls /wheels/grip_i2p-*.whl)[serve]"' in wheel
+    for a in installs:
+        assert not re.search(r"train|torch", a), a
     assert any('import torch" 2>/dev/null; then' in a for w, a in INSTRUCTIONS if w == "RUN"), "torch guard"
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     extras = tomllib.loads(PYPROJECT)["project"]

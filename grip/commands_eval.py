@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
+from grip.pipeline import check_hypotheses
 
 SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
 
@@ -65,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-keep-t0", action="store_true",
                         help="stage 2: report the refined pose even when T0 has more inlier support "
                              "(pose.keep_t0 false)")  # fmt: skip
+    parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
+                        help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
+                             "reported (default 1)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
 
 
@@ -113,16 +117,18 @@ def initial_pose_config(noise: tuple[float, float] | None, seed: int, init_rmse:
 
 def t0_pair(
     scene: str, T_gt: np.ndarray, T0: np.ndarray | None, eval_points: np.ndarray,
-    num_inliers: int | None = None, kept: bool = False,
+    num_inliers: int | None = None, kept: bool = False, hypotheses: tuple[int, int] = (1, 0),
 ) -> dict[str, Any]:  # fmt: skip
     """The per-pair ``T0`` entry of a stage-2 eval: T0 (4, 4) or None against the ground truth (4, 4) on the
     RMSE points (N, 3) -> {"rmse" (null: no T0), "registered", "RRE", "RTE", "num_inliers"}; the scene and
-    ``kept`` ride along for :func:`t0_summary` (popped there)."""
+    ``kept`` / ``hypotheses`` ((refined, chosen) T0 hypotheses of stage 2; 0 refined: stage 2 did not run)
+    ride along for :func:`add_t0`."""
     from grip import metrics
 
     n = None if num_inliers is None else int(num_inliers)
     out: dict[str, Any] = {"scene": scene, "rmse": None, "registered": False, "RRE": None, "RTE": None,
-                           "num_inliers": n, "kept": bool(kept)}  # fmt: skip
+                           "num_inliers": n, "kept": bool(kept),
+                           "hypotheses": [int(h) for h in hypotheses]}  # fmt: skip
     if T0 is not None and np.all(np.isfinite(T0)):
         T0, T_gt = np.asarray(T0, np.float64), np.asarray(T_gt, np.float64)
         rmse = metrics.registration_rmse(eval_points, T_gt, T0)
@@ -139,6 +145,12 @@ def primary_t0_inliers(reg: Any) -> int | None:
         return None
     runs = getattr(reg, "runs", None) or [reg.final]
     return runs[0].initial_pose_inliers
+
+
+def hypotheses_used(reg: Any) -> tuple[int, int]:
+    """(T0 hypotheses stage 2 refined, the index of the reported one) of a registration."""
+    runs = getattr(reg, "runs", None) or []
+    return len(runs), int(getattr(reg, "chosen_hypothesis", 0))
 
 
 def t0_summary(entries: list[dict[str, Any]]) -> dict[str, Any]:
@@ -167,6 +179,7 @@ def add_t0(summary: dict[str, Any], entries: list[dict[str, Any]]) -> dict[str, 
     summary["T0"] = t0_summary(entries)
     for pair, e in zip(summary["pairs"], entries):
         pair["kept_initial_pose"] = bool(e["kept"])
+        pair["hypotheses"], pair["chosen_hypothesis"] = e.get("hypotheses", (1, 0))
         pair["T0"] = {k: e[k] for k in ("rmse", "registered", "RRE", "RTE", "num_inliers")}
     return summary
 
@@ -175,7 +188,9 @@ def t0_entries_from_pairs(pairs: list[dict[str, Any]]) -> list[dict[str, Any]] |
     """The :func:`t0_pair` entries back from an eval JSON's pairs (merging shards), None if they have none."""
     if not pairs or any("T0" not in p for p in pairs):
         return None
-    return [{**p["T0"], "scene": p["scene"], "kept": p.get("kept_initial_pose", False)} for p in pairs]
+    return [{**p["T0"], "scene": p["scene"], "kept": p.get("kept_initial_pose", False),
+             "hypotheses": (p.get("hypotheses", 1), p.get("chosen_hypothesis", 0))}
+            for p in pairs]  # fmt: skip
 
 
 def format_t0(t0: dict[str, Any]) -> str:
@@ -227,6 +242,7 @@ def run_bundle(args: argparse.Namespace) -> int:
     from grip.pipeline import perturbed_pose
 
     noise = parse_noise(args.initial_pose_noise)
+    check_hypotheses(args.hypotheses, "--hypotheses")
     registrar = Registrar(args.bundle, intra_op_threads=args.threads)
     spec = registrar.spec
     if args.no_t0_hypothesis:
@@ -267,7 +283,8 @@ def run_bundle(args: argparse.Namespace) -> int:
             rng = np.random.default_rng([args.noise_seed, i])
             T_init = perturbed_pose(pair.T_camera_from_cloud, centre, rng, *noise, exact=True)
             init_rmse.append(metrics.registration_rmse(pts, pair.T_camera_from_cloud, T_init))
-        reg = registrar.register_prepared(prep, T_init, solver=args.solver, stage=stage, **masks)
+        reg = registrar.register_prepared(prep, T_init, solver=args.solver, stage=stage,
+                                          hypotheses=args.hypotheses, **masks)  # fmt: skip
         final = reg.final
         names = (pair.scene, _relative(pair.image, bench), _relative(pair.cloud, bench))
         results.append(metrics.evaluate_pair(
@@ -277,7 +294,8 @@ def run_bundle(args: argparse.Namespace) -> int:
         if stage == 2:
             T0 = T_init if T_init is not None else reg.stage1.T_camera_from_cloud
             t0_entries.append(t0_pair(pair.scene, pair.T_camera_from_cloud, T0, prep.eval_points,
-                                      primary_t0_inliers(reg), reg.kept_initial_pose))  # fmt: skip
+                                      primary_t0_inliers(reg), reg.kept_initial_pose,
+                                      hypotheses_used(reg)))  # fmt: skip
     model = registrar.model
     summary = metrics.aggregate(results, config={
         "bundle": str(args.bundle), "model": model["name"], "model_version": model["version"], "stage": stage,
@@ -285,7 +303,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
         "split": args.split, "bench": str(args.bench), "solver": args.solver, "depth_mask": depth_mask,
         "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
-        "pairs_evaluated": len(indices),
+        "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
         "seconds": round(time.time() - t0, 2), "shard": args.shard,
     })  # fmt: skip
     if stage == 2:

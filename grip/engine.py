@@ -29,10 +29,13 @@ from grip.onnx_split import SplitSession
 from grip.pipeline import (
     Registration,
     StageResult,
+    check_hypotheses,
     check_initial_pose,
     finish,
     match_and_solve,
+    refine_hypotheses,
     refine_result,
+    stage1_hypotheses,
 )
 from grip.preprocess import Prepared
 from grip.spec import InferenceSpec
@@ -137,18 +140,21 @@ class Registrar:
         seed: int = 0,
         stage: int | None = None,
         source: str = "cloud",
+        hypotheses: int = 1,
     ) -> Registration:
         """Register image_rgb (H, W, 3) uint8 with cloud (N, 3) given K (3, 3) of the image as given.
         ``initial_pose`` (4, 4) T_camera_from_cloud: stage 2 refines it (stage 1's matching and PnP
         skipped; stage-2 bundles only). ``solver``: ransac / weighted / opencv (default: the bundle's);
-        ``stage`` 1 on a stage-2 bundle stops after stage 1. Bad inputs raise GripInputError."""
+        ``stage`` 1 on a stage-2 bundle stops after stage 1. ``hypotheses`` k (1..8): stage 2 runs at up to
+        k distinct stage-1 poses and the result with the most inliers is reported (1: stage 1's pose only;
+        an initial_pose is one hypothesis). Bad inputs raise GripInputError."""
         t0 = time.perf_counter()
         initial_pose = check_initial_pose(initial_pose)
+        hypotheses = check_hypotheses(hypotheses)
         prep = preprocess.prepare(image_rgb, cloud, K, self.spec, source=source)
         timings = {"preprocess": 1000.0 * (time.perf_counter() - t0)}
-        return self.register_prepared(
-            prep, initial_pose, solver=solver, seed=seed, stage=stage, timings=timings, t_start=t0
-        )
+        return self.register_prepared(prep, initial_pose, solver=solver, seed=seed, stage=stage,
+                                      timings=timings, t_start=t0, hypotheses=hypotheses)  # fmt: skip
 
     def stage1_features(self, prep: Prepared) -> dict[str, np.ndarray]:
         """Stage-1 graph outputs by name for prepared inputs."""
@@ -182,12 +188,14 @@ class Registrar:
         img_pixel_mask: np.ndarray | None = None,
         timings: dict[str, float | None] | None = None,
         t_start: float | None = None,
+        hypotheses: int = 1,
     ) -> Registration:
         """:meth:`register` from grip.preprocess.prepare's inputs; the masks are the benchmark protocol's
         (patches / fine pixels with sensor depth, grip.preprocess.depth_masks; None: no mask)."""
         t_start = time.perf_counter() if t_start is None else t_start
         timings = dict(timings or {})
         method = solver_method(solver)
+        hypotheses = check_hypotheses(hypotheses)
         stage = self.stages if stage is None else int(stage)
         if stage not in (1, 2) or stage > self.stages:
             raise GripInputError(
@@ -210,14 +218,23 @@ class Registrar:
                 timings["total"] = 1000.0 * (time.perf_counter() - t_start)
                 return finish(reg1, reg1, None, False, self.spec.acceptance, timings, self.model,
                               stage2_expected=stage == 2)  # fmt: skip
-            T_init = reg1.T_camera_from_cloud
+            T0s, hyp_ms = stage1_hypotheses(reg1, prep, self.spec, hypotheses, method, seed=seed)
+            timings["stage1_pose"] = reg1.pose_ms + hyp_ms
         else:
-            T_init = initial_pose
-        feats2, split = self.stage2_features(prep, feats1, T_init)
-        prior = T_init if self.spec.pose.t0_hypothesis else None
-        reg2 = match_and_solve(feats2, prep, self.spec, method=method, prior=prior, seed=seed, **masks)
-        reg2 = refine_result(reg2, T_init, prep, self.spec)
-        timings.update(splat=split["splat"], stage2=split["total"] - split["splat"], matching=reg2.match_ms,
-                       pose=reg2.pose_ms)  # fmt: skip
+            T0s = [initial_pose]
+
+        def refine(T0: np.ndarray) -> tuple[StageResult, dict[str, float]]:
+            """Stage 2 at one T0: graph (split at the splat), matching, PnP, keep_t0."""
+            feats2, split = self.stage2_features(prep, feats1, T0)
+            prior = T0 if self.spec.pose.t0_hypothesis else None
+            reg2 = match_and_solve(feats2, prep, self.spec, method=method, prior=prior, seed=seed, **masks)
+            return refine_result(reg2, T0, prep, self.spec), {
+                "splat": split["splat"],
+                "stage2": split["total"] - split["splat"],
+            }
+
+        best, runs, ms = refine_hypotheses(T0s, refine)
+        timings.update(ms)
         timings["total"] = 1000.0 * (time.perf_counter() - t_start)
-        return finish(reg2, reg1, T_init, True, self.spec.acceptance, timings, self.model)
+        return finish(runs[best], reg1, T0s[best], True, self.spec.acceptance, timings, self.model,
+                      runs=runs, chosen=best)  # fmt: skip

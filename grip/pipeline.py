@@ -6,7 +6,9 @@ Pixel thresholds are original-image pixels, or pixels at ``pose.reference_width`
 (:func:`reference_scale`). With ``pose.coarse_prior`` (ours) a coarse pose solved on the matched
 (patch centre, node) pairs is the fine score-guided RANSAC's first hypothesis. With ``pose.keep_t0`` (ours,
 the default) stage 2's result keeps T0 unless the refined pose has more inliers on stage 2's
-correspondences (:func:`keep_initial_pose`).
+correspondences (:func:`keep_initial_pose`). With ``hypotheses`` k > 1 stage 2 runs at up to k distinct
+stage-1 poses (:func:`stage1_hypotheses`, grip.pnp.pose_hypotheses) and the result with the most inliers is
+reported (:func:`refine_hypotheses`).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 from grip import geometry
 from grip.matching import Correspondences, coarse_correspondences, match
 from grip.metrics import MIN_CORRESPONDENCES
-from grip.pnp import pose_inliers, solve_pnp
+from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
 from grip.preprocess import Prepared, coarse_pixels, fine_pixels
 from grip.spec import Acceptance, InferenceSpec, PoseSettings
 
@@ -173,6 +175,72 @@ def refine_result(result: StageResult, T0: np.ndarray, prep: Prepared, spec: Inf
     return keep_initial_pose(result, T0, prep.K, threshold, keep=spec.pose.keep_t0)
 
 
+MAX_HYPOTHESES = 8
+
+
+def check_hypotheses(hypotheses: Any, source: str = "hypotheses") -> int:
+    """An int in 1..:data:`MAX_HYPOTHESES`; GripInputError otherwise."""
+    from grip.errors import GripInputError
+
+    if isinstance(hypotheses, bool) or not isinstance(hypotheses, (int, np.integer)):
+        raise GripInputError(source, f"must be an integer 1..{MAX_HYPOTHESES}, got {hypotheses!r}",
+                             field="hypotheses")  # fmt: skip
+    if not 1 <= int(hypotheses) <= MAX_HYPOTHESES:
+        raise GripInputError(source, f"must be 1..{MAX_HYPOTHESES}, got {hypotheses}", field="hypotheses")
+    return int(hypotheses)
+
+
+def stage1_hypotheses(
+    result: StageResult, prep: Prepared, spec: InferenceSpec, k: int, method: str | None, *, seed: int = 0
+) -> tuple[list[np.ndarray], float]:
+    """Up to ``k`` distinct T0 (4, 4) from stage 1's correspondences -> (poses, ms): stage 1's own pose first
+    (``result``'s, unchanged), then grip.pnp.pose_hypotheses' sequential-RANSAC modes under the same method,
+    threshold and seed. [] when stage 1 found no pose."""
+    if result.T_camera_from_cloud is None:
+        return [], 0.0
+    if k <= 1:
+        return [result.T_camera_from_cloud], 0.0
+    t = time.perf_counter()
+    pose = spec.pose
+    method = method or pose.method
+    hyps = pose_hypotheses(
+        result.points.astype(np.float64), result.pixels.astype(np.float64), prep.K,
+        result.scores.astype(np.float64), k=k, first=(result.T_camera_from_cloud, result.inliers),
+        method=method, max_iterations=None if method == "opencv" else pose.max_iterations,
+        reprojection_error=pose_threshold(pose, prep.image_hw[1]), seed=seed,
+    )  # fmt: skip
+    return [np.asarray(h.T_camera_from_cloud, np.float64) for h in hyps if h.success], 1000.0 * (
+        time.perf_counter() - t
+    )
+
+
+def support(result: StageResult) -> int:
+    """A stage result's inlier support: its PnP inliers, -1 without a pose."""
+    return int(result.num_inliers) if result.T_camera_from_cloud is not None else -1
+
+
+def refine_hypotheses(T0s: list[np.ndarray], refine: Any) -> tuple[int, list[StageResult], dict[str, float]]:
+    """Stage 2 at every T0 (4, 4) of ``T0s``: ``refine(T0) -> (StageResult, {"splat", "stage2"} ms)`` ->
+    (index of the result with the most inlier support, the earliest on ties, so T0s[0] wins a tie; every
+    result; the summed ``splat`` / ``stage2`` / ``matching`` / ``pose`` ms)."""
+    runs: list[StageResult] = []
+    timings = {"splat": 0.0, "stage2": 0.0, "matching": 0.0, "pose": 0.0}
+    any_splat = False
+    for T0 in T0s:
+        result, ms = refine(T0)
+        runs.append(result)
+        if ms.get("splat") is not None:
+            any_splat = True
+            timings["splat"] += float(ms["splat"])
+        timings["stage2"] += float(ms["stage2"])
+        timings["matching"] += result.match_ms
+        timings["pose"] += result.pose_ms
+    if not any_splat:
+        timings["splat"] = None  # type: ignore[assignment]
+    best = max(range(len(runs)), key=lambda i: (support(runs[i]), -i))
+    return best, runs, timings
+
+
 def accept(result: StageResult, rule: Acceptance) -> tuple[bool, str | None]:
     """The acceptance rule (docs/engine.md): PnP found a pose with >= ``min_inliers`` inliers and an inlier
     share >= ``min_inlier_ratio`` -> (True, None); else (False, the reason)."""
@@ -207,8 +275,9 @@ class Registration:
     reason: str | None
     timings_ms: dict[str, float | None] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
-    hypotheses: int = 1  # T0 hypotheses stage 2 refined (0 when it did not run)
+    hypotheses: int = 1  # T0 hypotheses stage 2 refined (0: stage 2 did not run)
     chosen_hypothesis: int = 0  # the one whose result this is (0-based; 0 = stage 1's best pose)
+    runs: list[StageResult] = field(default_factory=list)  # stage 2's result per hypothesis ([] if none ran)
 
     @property
     def T_camera_from_cloud(self) -> np.ndarray | None:
@@ -239,14 +308,19 @@ def finish(
     model: dict[str, Any],
     *,
     stage2_expected: bool = False,
+    runs: list[StageResult] | None = None,
+    chosen: int = 0,
 ) -> Registration:
     """The :class:`Registration` of a run: the acceptance rule applied to ``final`` (when stage 2 was to run
-    but stage 1 gave it no T0, the reason says so)."""
+    but stage 1 gave it no T0, the reason says so); ``runs``: stage 2's result per T0 hypothesis, ``chosen``
+    the index of ``final`` among them."""
     success, reason = accept(final, rule)
     if not success and stage2_expected and not refined:
         reason = f"stage 1 found no initial pose: {reason}"
     timings = {k: timings_ms.get(k) for k in TIMING_KEYS}
-    return Registration(final, stage1, T_init, refined, success, reason, timings, dict(model))
+    runs = list(runs) if runs is not None else ([final] if refined else [])
+    return Registration(final, stage1, T_init, refined, success, reason, timings, dict(model),
+                        len(runs), int(chosen), runs)  # fmt: skip
 
 
 def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_pose") -> np.ndarray | None:

@@ -18,6 +18,8 @@ from pathlib import Path
 from grip.commands_eval import (
     SOLVERS,
     add_t0,
+    check_hypotheses,
+    hypotheses_used,
     initial_pose_config,
     pair_indices,
     parse_noise,
@@ -43,6 +45,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     noise = parse_noise(args.initial_pose_noise)
+    check_hypotheses(args.hypotheses, "--hypotheses")
     net, cfg, card = load_any_checkpoint(args.checkpoint)
     if args.no_t0_hypothesis:
         cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
@@ -80,18 +83,18 @@ def run_checkpoint(args: argparse.Namespace) -> int:
                 metrics.registration_rmse(sample.eval_points, sample.T_camera_from_cloud, T_init)
             )
         reg = register_sample_stage2(net, sample, cfg, initial_pose=T_init, method=method,
-                                     use_depth_mask=depth_mask)  # fmt: skip
+                                     use_depth_mask=depth_mask, hypotheses=args.hypotheses)  # fmt: skip
         results.append(pair_result(sample, reg.final))
         T0 = T_init if T_init is not None else reg.stage1.T_camera_from_cloud
         kept = reg.refined and reg.final.kept_initial_pose
         t0_entries.append(t0_pair(sample.scene, sample.T_camera_from_cloud, T0, sample.eval_points,
-                                  primary_t0_inliers(reg), kept))  # fmt: skip
+                                  primary_t0_inliers(reg), kept, hypotheses_used(reg)))  # fmt: skip
     summary = metrics.aggregate(results, config={
         "checkpoint": str(args.checkpoint), "model": cfg.name, "stage": stage, "checkpoint_stage": ckpt_stage,
         "initial_pose": initial_pose_config(noise, args.noise_seed, init_rmse) if stage == 2 else None,
         "split": args.split, "bench": str(args.bench), "solver": args.solver,
         "depth_mask": depth_mask, "t0_hypothesis": stage == 2 and cfg.pnp.t0_hypothesis,
-        "keep_t0": stage == 2 and cfg.pnp.keep_t0,
+        "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "step": card.get("step"), "shard": args.shard,
     })  # fmt: skip

@@ -42,11 +42,12 @@ def registration_with_checkpoint(
     cloud_source: str = "cloud",
     loaded: tuple | None = None,
     threads: int | None = None,
+    hypotheses: int = 1,
 ) -> Registration:
     """Load ``checkpoint`` (stage 1 or 2; or pass ``loaded`` = load_any_checkpoint's result) and register
     ``rgb`` (H,W,3) uint8 with ``cloud`` (N,3) given ``K`` (3,3) -> a grip.pipeline.Registration (timings
     without ``decode`` / ``total``, which the caller owns). ``solver``: ransac / weighted / opencv (None: the
-    config's); ``threads``: torch intra-op threads."""
+    config's); ``threads``: torch intra-op threads; ``hypotheses``: stage 2's T0 hypotheses (engine)."""
     if threads:
         import torch
 
@@ -71,8 +72,9 @@ def registration_with_checkpoint(
     timings: dict[str, float | None] = {"preprocess": 1000.0 * (time.perf_counter() - t)}
     if stage == 2:
         reg2 = register_sample_stage2(net, sample, cfg, initial_pose=initial_pose, method=method,
-                                      use_depth_mask=False)  # fmt: skip
+                                      use_depth_mask=False, hypotheses=hypotheses)  # fmt: skip
         final, stage1, T_init, refined = reg2.final, reg2.stage1, reg2.T_init, reg2.refined
+        runs, chosen = reg2.runs, reg2.chosen_hypothesis
         timings.update(reg2.timings_ms)
     else:
         t = time.perf_counter()
@@ -80,6 +82,8 @@ def registration_with_checkpoint(
         network_ms = 1000.0 * (time.perf_counter() - t) - final.pose_ms - final.match_ms
         timings.update(stage1=network_ms, stage1_matching=final.match_ms, stage1_pose=final.pose_ms)
         stage1, T_init, refined = final, None, False
+        runs, chosen = [], 0
     model = model_json(card, checkpoint_paths(checkpoint)[0], cfg.name)
     acceptance = inference_spec(cfg).acceptance
-    return finish(final, stage1, T_init, refined, acceptance, timings, model, stage2_expected=stage == 2)
+    return finish(final, stage1, T_init, refined, acceptance, timings, model, stage2_expected=stage == 2,
+                  runs=runs, chosen=chosen)  # fmt: skip

@@ -20,7 +20,14 @@ import torch
 
 from grip import metrics
 from grip.errors import GripInputError
-from grip.pipeline import check_initial_pose, perturbed_pose, refine_result
+from grip.pipeline import (
+    check_hypotheses,
+    check_initial_pose,
+    perturbed_pose,
+    refine_hypotheses,
+    refine_result,
+    stage1_hypotheses,
+)
 from model.config import ModelConfig, config_from_dict
 from model.data import Sample, inference_spec
 from model.inference import (
@@ -48,6 +55,8 @@ class Stage2Registration:
     # ms (grip.pipeline.TIMING_KEYS): "stage1" (network), "stage1_matching", "stage1_pose" (T0),
     # "stage2" (network, splat inside), "matching", "pose" (final); absent: the step did not run
     timings_ms: dict[str, float | None] = field(default_factory=dict)
+    runs: list[Registration] = field(default_factory=list)  # stage 2's result per T0 hypothesis
+    chosen_hypothesis: int = 0  # index of ``final`` in ``runs``
 
 
 def register_sample_stage2(
@@ -58,11 +67,15 @@ def register_sample_stage2(
     initial_pose: np.ndarray | None = None,
     method: str | None = None,
     use_depth_mask: bool = True,
+    hypotheses: int = 1,
 ) -> Stage2Registration:
     """Stage 1 -> T0 -> stage 2 -> matching -> PnP on one sample. With ``initial_pose`` (4, 4)
     ``T_camera_from_cloud`` stage 1's matching and PnP are skipped and stage 2 refines that pose (stage 1's
-    network still provides the features stage 2 builds on)."""
+    network still provides the features stage 2 builds on). ``hypotheses`` k: stage 2 at up to k distinct
+    stage-1 poses, the result with the most inliers kept (grip.pipeline, as the engine)."""
     initial_pose = check_initial_pose(initial_pose)
+    hypotheses = check_hypotheses(hypotheses)
+    spec = inference_spec(cfg)
     t = time.perf_counter()
     device = next(net.parameters()).device
     inputs = torch_inputs(sample, device)
@@ -76,21 +89,27 @@ def register_sample_stage2(
         timings.update(stage1_matching=reg1.match_ms, stage1_pose=reg1.pose_ms)
         if reg1.T_camera_from_cloud is None:  # stage 1's PnP was the last one
             return Stage2Registration(reg1, reg1, None, False, timings)
-        T_init = reg1.T_camera_from_cloud
+        T0s, hyp_ms = stage1_hypotheses(reg1, sample, spec, hypotheses, method)
+        timings["stage1_pose"] = reg1.pose_ms + hyp_ms
     else:
-        T_init = initial_pose
-    t = time.perf_counter()
+        T0s = [initial_pose]
     K_c = coarse_intrinsics(sample.K_input, cfg.image.coarse_stride).to(device)
-    T0 = torch.as_tensor(T_init, dtype=torch.float32, device=device)
-    with torch.no_grad():
-        out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
-    feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
-    timings["stage2"] = 1000.0 * (time.perf_counter() - t)  # the network, the splat inside
-    prior = T_init if cfg.pnp.t0_hypothesis else None
-    reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
-    reg2 = refine_result(reg2, T_init, sample, inference_spec(cfg))  # keep T0 unless refined has more support
-    timings.update(matching=reg2.match_ms, pose=reg2.pose_ms)
-    return Stage2Registration(reg2, reg1, T_init, True, timings)
+
+    def refine(T_init: np.ndarray) -> tuple[Registration, dict[str, float | None]]:
+        t = time.perf_counter()
+        T0 = torch.as_tensor(T_init, dtype=torch.float32, device=device)
+        with torch.no_grad():
+            out = net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T0)
+        feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
+        stage2_ms = 1000.0 * (time.perf_counter() - t)  # the network, the splat inside
+        prior = T_init if cfg.pnp.t0_hypothesis else None
+        reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
+        # keep T0 unless the refined pose has more support
+        return refine_result(reg2, T_init, sample, spec), {"splat": None, "stage2": stage2_ms}
+
+    best, runs, ms = refine_hypotheses(T0s, refine)
+    timings.update(stage2=ms["stage2"], matching=ms["matching"], pose=ms["pose"])
+    return Stage2Registration(runs[best], reg1, T0s[best], True, timings, runs, best)
 
 
 def evaluate_sample_stage2(

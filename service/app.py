@@ -74,8 +74,9 @@ MULTIPART_SCHEMA = {
                         "options": {
                             "type": "string",
                             "description": "JSON {solver: ransac|weighted, seed, "
-                            "return_correspondences, max_correspondences}",  # fmt: skip
-                            "example": '{"solver": "ransac", "seed": 0, "max_correspondences": 500}',
+                            "return_correspondences, max_correspondences, hypotheses: 1..8}",  # fmt: skip
+                            "example": '{"solver": "ransac", "seed": 0, "max_correspondences": 500, '
+                            '"hypotheses": 1}',
                         },
                     },
                 }
@@ -176,7 +177,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             rgb, cloud = inputs.decode(job, settings)
             decode_ms = 1000.0 * (time.perf_counter() - t)
             o = job.options
-            reg = registrar.register(rgb, cloud, job.K, job.initial_pose, solver=o.solver, seed=o.seed)
+            reg = registrar.register(rgb, cloud, job.K, job.initial_pose, solver=o.solver, seed=o.seed,
+                                     hypotheses=o.hypotheses)  # fmt: skip
             total = 1000.0 * (time.perf_counter() - t)
             out = registration_json(reg, return_correspondences=o.return_correspondences,
                                     max_correspondences=o.max_correspondences,

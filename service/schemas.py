@@ -27,13 +27,17 @@ class Options(BaseModel):
     """The optional ``options`` form field."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"example": {"solver": "ransac", "seed": 0,
-                              "return_correspondences": True, "max_correspondences": 500}})  # fmt: skip
+                              "return_correspondences": True, "max_correspondences": 500,
+                              "hypotheses": 1}})  # fmt: skip
     solver: Literal["ransac", "weighted"] | None = Field(None, description="final PnP (default: the model's)")
     seed: int = Field(0, ge=0, le=2**32 - 1, strict=True, description="PnP seed: same seed, same answer")
     return_correspondences: bool = Field(True, strict=True)
     max_correspondences: int | None = Field(
         None, ge=0, strict=True, description="at most this many, best first"
     )
+    hypotheses: int = Field(1, ge=1, le=8, strict=True, description="stage 2 at up to this many distinct "
+                            "stage-1 poses (RANSAC modes), the one with the most inliers reported; each "
+                            "extra one costs about one stage-2 run")  # fmt: skip
 
 
 class InitialPose(BaseModel):

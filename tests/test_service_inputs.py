@@ -188,9 +188,34 @@ def test_bad_intrinsics(client, pair):
     assert_error(_post(client, pair, intrinsics=None), 422, "invalid_input")  # missing
 
 
+def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
+    """options.hypotheses (1..8, default 1) is passed to Registrar.register; the response's stage2 says how
+    many ran; the OpenAPI form documents it."""
+    registrar = client.app.state.model.registrar
+    seen = []
+    real = registrar.register
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("hypotheses"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(registrar, "register", spy)
+    r = _post(client, pair, options='{"hypotheses": 3, "seed": 1}')
+    assert r.status_code == 200, r.text
+    stage2 = r.json()["stage2"]
+    assert stage2 is None or 1 <= stage2["hypotheses"] <= 3
+    assert _post(client, pair).status_code == 200
+    assert seen == [3, 1]  # the default is one hypothesis
+    form = client.get("/openapi.json").json()["paths"]["/register"]["post"]["requestBody"]["content"]
+    options = form["multipart/form-data"]["schema"]["properties"]["options"]
+    assert "hypotheses" in options["description"] and "hypotheses" in options["example"]
+
+
 def test_bad_options_and_initial_pose(client, pair):
     bad_options = ['{"solver": "magic"}', '{"seed": "3"}', '{"seed": -1}', '{"seed": 1.5}', '{"x": 1}',
-                   '{"max_correspondences": -2}', '{"return_correspondences": 1}', "nope", "[]"]  # fmt: skip
+                   '{"max_correspondences": -2}', '{"return_correspondences": 1}', "nope", "[]",
+                   '{"hypotheses": 0}', '{"hypotheses": 9}', '{"hypotheses": "2"}', '{"hypotheses": 1.5}',
+                   '{"hypotheses": true}', '{"hypotheses": null}']  # fmt: skip
     for options in bad_options:
         assert_error(_post(client, pair, options=options), 422, "invalid_input")
     rot = np.eye(4)

@@ -418,13 +418,13 @@ def test_eval_stage2_checkpoint_stages_and_noise(bench, checkpoints, tmp_path, c
     assert r1["pairs"] == r1_direct["pairs"]  # the frozen stage 1 inside the stage-2 model
 
     seen = []
-    real = inference_stage2.evaluate_sample_stage2
+    real = inference_stage2.register_sample_stage2
 
     def spy(net, sample, cfg, **kw):
         seen.append((kw["initial_pose"], sample.T_camera_from_cloud, sample.eval_points.mean(0)))
         return real(net, sample, cfg, **kw)
 
-    monkeypatch.setattr(inference_stage2, "evaluate_sample_stage2", spy)
+    monkeypatch.setattr(inference_stage2, "register_sample_stage2", spy)
     rc, rn = ev(checkpoints["stage2"], "--initial-pose-noise", "5,10")
     assert rc == 0 and len(rn["pairs"]) == 2
     init = rn["config"]["initial_pose"]

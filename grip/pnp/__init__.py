@@ -20,6 +20,10 @@ Bad values never raise (too few correspondences, NaN/inf, invalid intrinsics, de
 pose in front of the camera): the result has ``success=False`` and a ``reason``. Wrong shapes, dtypes
 or options from a caller raise ``ValueError`` (``grip.errors.GripInputError`` for the arrays).
 
+``pose_hypotheses`` (grip.pnp.hypotheses) returns up to k distinct poses (sequential RANSAC: the ordinary
+solve first, then solves on the correspondences no earlier pose explains); ``pose_inliers`` applies the
+inlier rule below to any pose.
+
 For every method, ``inliers`` are the correspondences whose reprojection error under the returned pose
 is below ``reprojection_error`` and that lie in front of the camera (depth > 0), and ``success``
 requires at least ``min_inliers`` (6) of them.
@@ -36,6 +40,7 @@ import numpy as np
 
 from grip.errors import GripInputError
 from grip.pnp.backends import poselib_available, poselib_options, solve_opencv, solve_poselib
+from grip.pnp.hypotheses import pose_distance, pose_hypotheses  # noqa: F401 (the package's API)
 from grip.pnp.ransac import score_ransac
 from grip.pnp.refine import reprojection_sq
 from grip.pnp.weighted import weighted_refine

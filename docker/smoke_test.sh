@@ -7,9 +7,10 @@
 # 2. an engine: the one DOCKER_HOST names if it answers, else the private one (docker/engine.sh: docker.io is
 #    installed if missing), stopped again at the end by its PID if this script started it;
 # 3. docker/build.sh (base image bootstrapped locally when no registry answers);
-# 4. the container with --network=host, bound to 127.0.0.1 on a free port (GRIP_HOST / GRIP_PORT);
+# 4. GRIP_BUNDLE pointing at a folder that is no bundle: the container exits 2 at once;
+# 5. the container with --network=host, bound to 127.0.0.1 on a free port (GRIP_HOST / GRIP_PORT);
 #    HEALTHCHECK must report healthy; the process must not be root (/proc/1/status Uid, docker exec id -u);
-# 5. docker/smoke_client.py: a real SUN3D registration checked field by field, then SIGTERM during a
+# 6. docker/smoke_client.py: a real SUN3D registration checked field by field, then SIGTERM during a
 #    registration: it completes with 200 and the container exits 0; RSS printed (docs/deploy.md).
 # Everything it started (the container by id, the engine by PID) is removed on every exit path (trap).
 set -euo pipefail
@@ -72,7 +73,14 @@ if "$DOCKER" run --rm --network=host --entrypoint /opt/venv/bin/python "$TAG" -c
   echo "smoke: the image has torch; it must not" >&2; exit 1
 fi
 
-# 4. run on a free loopback port
+# 4. GRIP_BUNDLE is honoured: a folder that is no bundle stops the service at once with exit 2
+bad_rc=0
+timeout 60 "$DOCKER" run --rm --network=host -e GRIP_HOST=127.0.0.1 -e GRIP_PORT=9 -e GRIP_BUNDLE=/nonexistent \
+  "$TAG" >/dev/null 2>&1 || bad_rc=$?
+[ "$bad_rc" -eq 2 ] || { echo "smoke: GRIP_BUNDLE=/nonexistent exited $bad_rc, expected 2" >&2; exit 1; }
+log "GRIP_BUNDLE=/nonexistent: exit 2 at once"
+
+# 5. run on a free loopback port
 port="$("$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 cid="$("$DOCKER" run -d --network=host -e GRIP_HOST=127.0.0.1 -e "GRIP_PORT=$port" "$TAG")"
 log "container ${cid:0:12} on 127.0.0.1:$port"
@@ -96,7 +104,7 @@ case "$pid1" in
 esac
 log "non-root: uid $uid_pid1 (PID 1: $pid1)"
 
-# 5. HTTP checks, SIGTERM during a request, exit 0
+# 6. HTTP checks, SIGTERM during a request, exit 0
 "$PY" docker/smoke_client.py --url "http://127.0.0.1:$port" --container "$cid" --docker "$DOCKER"
 "$DOCKER" rm "$cid" >/dev/null
 cid=""

@@ -66,7 +66,7 @@ COPY docker/healthcheck.py /opt/grip/healthcheck.py
 
 # GRIP_* are read by service/settings.py (docs/service.md); 0.0.0.0 so that a published port reaches it.
 # GRIP_GRACEFUL_TIMEOUT_S stays under `docker stop`'s default 10 s; raise both together (compose, k8s).
-# ORT_DISABLE_TELEMETRY: onnxruntime >= 1.2x on Linux would otherwise set up its usage telemetry uploader.
+# ORT_DISABLE_TELEMETRY: onnxruntime 1.32 on Linux would otherwise set up its usage-telemetry uploader.
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

@@ -28,8 +28,19 @@ from typing import Any
 from grip.errors import GripInputError
 from grip.spec import InferenceSpec, spec_from_json
 
-# the shipped bundle: what grip register / grip serve use without --bundle (the one place that names it)
-DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "weights" / "stage2-cpu-small.bundle"
+# the shipped bundle: what grip register / grip serve use without --bundle (the one place that names it):
+# the copy a built wheel carries as package data (setup.py's build_py), else the checkout's weights/
+PACKAGED_BUNDLE = Path(__file__).resolve().parent / "_default_bundle"
+REPO_BUNDLE = Path(__file__).resolve().parents[1] / "weights" / "stage2-cpu-small.bundle"
+
+
+def default_bundle(packaged: Path = PACKAGED_BUNDLE, repo: Path = REPO_BUNDLE) -> Path:
+    """The installed package's bundle when it has one (a wheel install), else the repository's (a checkout or
+    an editable install)."""
+    return packaged if (packaged / "manifest.json").is_file() else repo
+
+
+DEFAULT_BUNDLE = default_bundle()
 FORMAT = "grip-bundle"
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)

@@ -43,3 +43,9 @@ docker-test: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
+
+# The end-to-end training recipe (benchmarks/train_recipe.sh): synthetic benchmark, stage 1, stage 2, bundle,
+# eval; resumable (run it again after an interruption); ~5 h on 2 cores.
+.PHONY: train
+train: $(STAMP)
+	benchmarks/train_recipe.sh

@@ -1,6 +1,6 @@
 # GRIP registration service image (docs/deploy.md). Torch-free: the project's wheel with the `serve` extra
-# only (numpy, scipy, opencv-python-headless, onnx, onnxruntime, fastapi, uvicorn, ...) and the shipped ONNX
-# bundle.
+# only (numpy, scipy, opencv-python-headless, onnx, onnxruntime, fastapi, uvicorn, ...); the wheel carries the
+# shipped ONNX bundle as package data (setup.py), the default of GRIP_BUNDLE.
 #
 #   docker/bootstrap-base.sh    # only where no registry is reachable: a local debian:bookworm-slim
 #   DOCKER_BUILDKIT=1 docker build --network=host -f docker/Dockerfile -t grip-serve:0.1.0 \
@@ -30,7 +30,8 @@ RUN --mount=type=secret,id=pip_cert \
     python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
 print('\n'.join(p['dependencies'] + p['optional-dependencies']['serve']))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt
-COPY README.md ./
+COPY README.md setup.py MANIFEST.in ./
+COPY weights/stage2-cpu-small.bundle ./weights/stage2-cpu-small.bundle
 COPY grip ./grip
 COPY model ./model
 COPY export ./export
@@ -50,9 +51,11 @@ RUN SP="$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
     && rm -rf "$SP"/onnx/backend/test/data "$SP"/onnxruntime/capi/libonnxruntime.so.* \
     && pip uninstall -y setuptools pip \
     && python -c "import grip.engine, grip.client, service.app, onnxruntime, cv2, scipy.spatial" \
+    && python -c "from grip.bundle import DEFAULT_BUNDLE as D, PACKAGED_BUNDLE as P, load_bundle; \
+assert D == P, f'the wheel lacks the default bundle: {D}'; load_bundle(D, verify=True)" \
     && if python -c "import torch" 2>/dev/null; then echo "torch must not be in the runtime image" >&2; exit 1; fi
 
-# ---- runtime: Debian's python3, the venv, the bundle, a non-root user ---------------------------------
+# ---- runtime: Debian's python3, the venv (with the bundle), a non-root user -----------------------------
 FROM ${BASE_IMAGE} AS runtime
 # hadolint ignore=DL3008
 RUN apt-get update \
@@ -61,17 +64,16 @@ RUN apt-get update \
     && groupadd --system --gid 10001 grip \
     && useradd --system --uid 10001 --gid grip --home-dir /nonexistent --no-create-home --shell /usr/sbin/nologin grip
 COPY --from=builder /opt/venv /opt/venv
-COPY weights/stage2-cpu-small.bundle /opt/grip/bundle
 COPY docker/healthcheck.py /opt/grip/healthcheck.py
 
 # GRIP_* are read by service/settings.py (docs/service.md); 0.0.0.0 so that a published port reaches it.
+# GRIP_BUNDLE is unset: the packaged bundle; set it to a mounted folder to serve another.
 # GRIP_GRACEFUL_TIMEOUT_S stays under `docker stop`'s default 10 s; raise both together (compose, k8s).
 # ORT_DISABLE_TELEMETRY: onnxruntime 1.32 on Linux would otherwise set up its usage-telemetry uploader.
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     ORT_DISABLE_TELEMETRY=1 \
-    GRIP_BUNDLE=/opt/grip/bundle \
     GRIP_HOST=0.0.0.0 \
     GRIP_PORT=8000 \
     GRIP_GRACEFUL_TIMEOUT_S=8

@@ -209,11 +209,17 @@ def test_dockerfile_healthcheck_env_and_bundle():
     assert "/healthz" in (DOCKER / "healthcheck.py").read_text()
     env = " ".join(a for w, a in final if w == "ENV")
     settings = dict(re.findall(r"(GRIP_[A-Z_]+)=(\S+)", env))
-    assert {"GRIP_HOST", "GRIP_PORT", "GRIP_BUNDLE", "GRIP_GRACEFUL_TIMEOUT_S"} <= set(settings)
+    assert {"GRIP_HOST", "GRIP_PORT", "GRIP_GRACEFUL_TIMEOUT_S"} <= set(settings)
     assert set(settings) <= _settings_fields()
-    # the bundle GRIP_BUNDLE names is the shipped one, copied in (or found as package data once it is one)
-    copies = [a.split() for w, a in final if w == "COPY"]
-    assert ["weights/stage2-cpu-small.bundle", settings["GRIP_BUNDLE"]] in copies
+    # the bundle: the wheel carries it (setup.py's build_py), so the builder needs setup.py and weights/, the
+    # build checks that the installed grip resolves to its packaged copy, and GRIP_BUNDLE stays an override
+    assert "GRIP_BUNDLE" not in settings
+    copies = [a.split() for w, a in INSTRUCTIONS if w == "COPY"]
+    assert ["weights/stage2-cpu-small.bundle", "./weights/stage2-cpu-small.bundle"] in copies
+    assert any("setup.py" in c for c in copies)
+    assert any(
+        "assert D == P" in a and "load_bundle(D, verify=True)" in a for w, a in INSTRUCTIONS if w == "RUN"
+    )
 
 
 def test_dockerfile_has_no_torch_and_no_secret_in_layers():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -209,9 +210,8 @@ def stage1_hypotheses(
         method=method, max_iterations=None if method == "opencv" else pose.max_iterations,
         reprojection_error=pose_threshold(pose, prep.image_hw[1]), seed=seed,
     )  # fmt: skip
-    return [np.asarray(h.T_camera_from_cloud, np.float64) for h in hyps if h.success], 1000.0 * (
-        time.perf_counter() - t
-    )
+    poses = [np.asarray(h.T_camera_from_cloud, np.float64) for h in hyps if h.success]
+    return poses, 1000.0 * (time.perf_counter() - t)
 
 
 def support(result: StageResult) -> int:
@@ -219,26 +219,28 @@ def support(result: StageResult) -> int:
     return int(result.num_inliers) if result.T_camera_from_cloud is not None else -1
 
 
-def refine_hypotheses(T0s: list[np.ndarray], refine: Any) -> tuple[int, list[StageResult], dict[str, float]]:
-    """Stage 2 at every T0 (4, 4) of ``T0s``: ``refine(T0) -> (StageResult, {"splat", "stage2"} ms)`` ->
-    (index of the result with the most inlier support, the earliest on ties, so T0s[0] wins a tie; every
-    result; the summed ``splat`` / ``stage2`` / ``matching`` / ``pose`` ms)."""
+def refine_hypotheses(
+    T0s: list[np.ndarray], refine: Callable[[np.ndarray], tuple[StageResult, dict[str, float | None]]]
+) -> tuple[int, list[StageResult], dict[str, float | None]]:
+    """Stage 2 at every T0 (4, 4) of ``T0s`` (at least one): ``refine(T0) -> (StageResult, {"splat",
+    "stage2"} ms)`` -> (index of the result with the most inlier support, the earliest on ties, so T0s[0]
+    wins a tie; every result; the summed ``splat`` (None when no run reports it: the torch path) /
+    ``stage2`` / ``matching`` / ``pose`` ms)."""
+    if not T0s:
+        raise ValueError("refine_hypotheses needs at least one T0")
     runs: list[StageResult] = []
-    timings = {"splat": 0.0, "stage2": 0.0, "matching": 0.0, "pose": 0.0}
-    any_splat = False
+    splat: float | None = None
+    stage2 = matching = pose = 0.0
     for T0 in T0s:
         result, ms = refine(T0)
         runs.append(result)
         if ms.get("splat") is not None:
-            any_splat = True
-            timings["splat"] += float(ms["splat"])
-        timings["stage2"] += float(ms["stage2"])
-        timings["matching"] += result.match_ms
-        timings["pose"] += result.pose_ms
-    if not any_splat:
-        timings["splat"] = None  # type: ignore[assignment]
+            splat = (splat or 0.0) + float(ms["splat"])
+        stage2 += float(ms["stage2"] or 0.0)
+        matching += result.match_ms
+        pose += result.pose_ms
     best = max(range(len(runs)), key=lambda i: (support(runs[i]), -i))
-    return best, runs, timings
+    return best, runs, {"splat": splat, "stage2": stage2, "matching": matching, "pose": pose}
 
 
 def accept(result: StageResult, rule: Acceptance) -> tuple[bool, str | None]:

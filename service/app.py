@@ -34,7 +34,7 @@ from service.errors import (
     http_error_handler,
     validation_error_handler,
 )
-from service.limits import BodyLimitMiddleware, BodyTooLarge
+from service.limits import BodyLimitMiddleware, BodyTooLarge, declared_length, drain_body
 from service.metrics import Metrics
 from service.middleware import ApiKeyMiddleware, ObserveMiddleware
 from service.model import ModelState
@@ -129,7 +129,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     if settings.api_key is not None and settings.api_key.get_secret_value():
-        app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key.get_secret_value())
+        app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key.get_secret_value(),
+                           max_body_bytes=settings.max_body_bytes,
+                           drain_timeout_s=settings.drain_timeout_s)  # fmt: skip
     app.add_middleware(ObserveMiddleware, metrics=metrics, routes=ROUTES)
 
     def overloaded() -> ApiError:
@@ -139,6 +141,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         message = model.detail or "the model is loading" if model.status == "loading" else model.detail
         return ApiError(503, "not_ready", message or "the model is not ready", retry)
 
+    async def refuse_early(request: Request, err: ApiError) -> ApiError:
+        """``err`` (a 503 decided before the upload was read) after draining the upload (bounded by the body
+        limit and ``drain_timeout_s``, each chunk dropped): closing with it unread would reset the
+        connection, and the client would often lose the 503. A body the drain could not finish closes."""
+        declared = declared_length(request.scope)
+        done = False
+        if declared is None or declared <= settings.max_body_bytes:
+            _, done = await drain_body(request.receive, settings.max_body_bytes, settings.drain_timeout_s)
+        if not done:
+            err.headers = {**err.headers, "Connection": "close"}
+        return err
+
     @app.post("/register", response_model=RegisterResponse, openapi_extra=MULTIPART_SCHEMA,
               responses=_errors(400, 401, 413, 415, 422, 503, 504),
               summary="Register an image with a point cloud")  # fmt: skip
@@ -147,10 +161,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         A failed registration is still 200, with ``success`` false and a ``reason``."""
         if not model.ready or model.registrar is None:
             metrics.rejected.labels("not_ready").inc()
-            raise not_ready()
-        if pool.full:  # refuse before reading the upload; admission proper comes after parsing
+            raise await refuse_early(request, not_ready())
+        if pool.full:  # refuse before parsing the upload (only drained); admission proper comes after parsing
             metrics.rejected.labels("overloaded").inc()
-            raise overloaded()
+            raise await refuse_early(request, overloaded())
         content_type = request.headers.get("content-type", "")
         if not content_type.lower().startswith("multipart/form-data"):
             given = content_type or "no content type"

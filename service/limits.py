@@ -4,10 +4,12 @@ point count from its PLY / .npy header."""
 
 from __future__ import annotations
 
+import asyncio
 import io
 import json
 import re
 import struct
+import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
@@ -117,6 +119,16 @@ def check_points(count: int | None, max_points: int) -> None:
 
 
 # ----------------------------------------------------------------------------- the body
+def _content_length(scope: Scope) -> bytes | None:
+    return dict(scope.get("headers") or []).get(b"content-length")
+
+
+def declared_length(scope: Scope) -> int | None:
+    """The request's ``Content-Length`` as a number (None: absent or not a number)."""
+    value = _content_length(scope)
+    return int(value) if value is not None and value.strip().isdigit() else None
+
+
 class BodyLimitMiddleware:
     """ASGI middleware: 413 when ``Content-Length`` declares more than ``max_bytes`` (before reading
     anything) or when the bytes actually received pass it (chunked or lying clients)."""
@@ -129,7 +141,7 @@ class BodyLimitMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        declared = dict(scope.get("headers") or []).get(b"content-length")
+        declared = _content_length(scope)
         if declared is not None:
             if not declared.strip().isdigit():
                 await _send_json(send, 400, "bad_request", "Content-Length is not a number")
@@ -162,6 +174,30 @@ class BodyLimitMiddleware:
             if started:
                 raise
             await _send_json(send, exc.status, exc.code, exc.message)
+
+
+async def drain_body(receive: Receive, max_bytes: int, timeout_s: float) -> tuple[int, bool]:
+    """Read and discard the rest of a request body before an early refusal (401 / 503), so that the
+    connection is not closed with the upload unread (the kernel would reset it, and the client would often
+    see the reset instead of the answer). Stops when the body ends, after ``max_bytes``, after ``timeout_s``,
+    on a disconnect, or on a :class:`BodyTooLarge` of the counting wrapper; each chunk is dropped at once.
+    Returns (bytes read, whether the whole body was read)."""
+    read = 0
+    deadline = time.monotonic() + timeout_s
+    try:
+        while read < max_bytes:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return read, False
+            message = await asyncio.wait_for(receive(), left)
+            if message["type"] != "http.request":  # http.disconnect
+                return read, False
+            read += len(message.get("body", b""))
+            if not message.get("more_body", False):
+                return read, True
+    except (asyncio.TimeoutError, BodyTooLarge):
+        pass
+    return read, False
 
 
 async def _send_json(send: Send, status: int, code: str, message: str) -> None:

@@ -1,7 +1,8 @@
 """ASGI middlewares: :class:`ObserveMiddleware` (request id accepted / made and echoed in ``X-Request-ID``,
 one JSON access-log line per request, request metrics) and :class:`ApiKeyMiddleware` (optional API key,
-``Authorization: Bearer KEY`` or ``X-API-Key: KEY``, compared in constant time; 401 before the body is
-read; the health and metrics routes stay open)."""
+``Authorization: Bearer KEY`` or ``X-API-Key: KEY``, compared in constant time; decided from the headers,
+then the upload is drained (bounded, discarded: service.limits.drain_body) and the 401 sent, so the client
+is not reset before it reads it; the health and metrics routes stay open)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import re
 import time
 import uuid
 
-from service.limits import ASGIApp, Message, Receive, Scope, Send, _send_json
+from service.limits import ASGIApp, Message, Receive, Scope, Send, _send_json, declared_length, drain_body
 from service.metrics import Metrics
 
 ACCESS = logging.getLogger("grip.access")
@@ -69,9 +70,17 @@ class ObserveMiddleware:
 
 
 class ApiKeyMiddleware:
-    def __init__(self, app: ASGIApp, api_key: str) -> None:
+    """401 without the key. The refusal is decided from the headers; the body is then read and dropped (at
+    most ``max_body_bytes``, for at most ``drain_timeout_s``) before the 401 goes out: closing with the upload
+    unread would make the kernel reset the connection, and the client would often lose the answer. A body
+    declared larger than ``max_body_bytes`` is not drained (it could not be, wholly): the 401 goes at once."""
+
+    def __init__(self, app: ASGIApp, api_key: str, max_body_bytes: int = 64 << 20,
+                 drain_timeout_s: float = 2.0) -> None:  # fmt: skip
         self.app = app
         self.key = api_key.encode()
+        self.max_body_bytes = int(max_body_bytes)
+        self.drain_timeout_s = float(drain_timeout_s)
 
     def _authorised(self, scope: Scope) -> bool:
         given = _header(scope, b"x-api-key")
@@ -90,5 +99,8 @@ class ApiKeyMiddleware:
                 message["headers"] = [*message.get("headers", []), (b"www-authenticate", b"Bearer")]
             await send(message)
 
+        declared = declared_length(scope)
+        if declared is None or declared <= self.max_body_bytes:
+            await drain_body(receive, self.max_body_bytes, self.drain_timeout_s)
         await _send_json(challenged, 401, "unauthorized", "missing or wrong API key (Authorization: Bearer "
                          "KEY or X-API-Key: KEY)")  # fmt: skip

@@ -35,6 +35,9 @@ class Settings(BaseSettings):
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
     retry_after_s: int = Field(1, ge=1, description="Retry-After seconds sent with 503")
     warmup: bool = Field(True, description="run one registration before /readyz turns 200")
+    drain_timeout_s: float = Field(
+        2.0, ge=0, description="401 / early 503: seconds spent reading and dropping the unread upload first"
+    )
     graceful_timeout_s: int = Field(
         5, ge=1, description="on SIGTERM: seconds in-flight requests get to finish before the exit"
     )

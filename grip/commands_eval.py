@@ -66,10 +66,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-keep-t0", action="store_true",
                         help="stage 2: report the refined pose even when T0 has more inlier support "
                              "(pose.keep_t0 false)")  # fmt: skip
+    parser.add_argument("--prior-window", default=None, metavar="C,F",
+                        help="stage 2: match only near T0's projections: patch / node pairs within C px and "
+                             "pixel / point pairs within F px (pixels at the pose's reference width; "
+                             "'none': that level unwindowed; default: matching.prior_radius_*)")  # fmt: skip
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
+
+
+def parse_prior_window(text: str | None) -> dict[str, float | None] | None:
+    """``--prior-window C,F`` -> {"prior_radius_c": C, "prior_radius_f": F} ('none': None), None if absent."""
+    if text is None:
+        return None
+    parts = [p.strip().lower() for p in text.split(",")]
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        radii = [None if p == "none" else float(p) for p in parts]
+    except ValueError:
+        raise GripInputError("--prior-window", f"expected C,F (pixels or 'none'), got {text!r}") from None
+    if any(r is not None and not r > 0 for r in radii):
+        raise GripInputError("--prior-window", f"radii must be > 0, got {text!r}")
+    return {"prior_radius_c": radii[0], "prior_radius_f": radii[1]}
+
+
+def prior_window_config(matching: Any) -> list[float | None] | None:
+    """[C, F] of the eval's T0 window for its JSON config (None: global matching)."""
+    radii = [matching.prior_radius_c, matching.prior_radius_f]
+    return None if radii == [None, None] else radii
 
 
 def parse_noise(text: str | None) -> tuple[float, float] | None:
@@ -249,6 +275,9 @@ def run_bundle(args: argparse.Namespace) -> int:
         registrar.replace_pose_settings(t0_hypothesis=False)
     if args.no_keep_t0:
         registrar.replace_pose_settings(keep_t0=False)
+    window = parse_prior_window(args.prior_window)
+    if window is not None:
+        registrar.replace_matching_settings(**window)
     spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:
@@ -304,6 +333,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "split": args.split, "bench": str(args.bench), "solver": args.solver, "depth_mask": depth_mask,
         "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
         "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
+        "prior_window": prior_window_config(spec.matching) if stage == 2 else None,
         "seconds": round(time.time() - t0, 2), "shard": args.shard,
     })  # fmt: skip
     if stage == 2:

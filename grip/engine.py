@@ -118,6 +118,12 @@ class Registrar:
         spec = dataclasses.replace(self.spec, pose=dataclasses.replace(self.spec.pose, **changes))
         self.bundle = dataclasses.replace(self.bundle, spec=spec)
 
+    def replace_matching_settings(self, **changes: Any) -> None:
+        """Change the bundle's matching settings (grip.matching.MatchingConfig fields) for this Registrar,
+        e.g. ``prior_radius_c=64.0, prior_radius_f=16.0`` (grip eval --prior-window)."""
+        spec = dataclasses.replace(self.spec, matching=dataclasses.replace(self.spec.matching, **changes))
+        self.bundle = dataclasses.replace(self.bundle, spec=spec)
+
     @property
     def stages(self) -> int:
         """1 (stage-1 bundle) or 2."""
@@ -227,7 +233,8 @@ class Registrar:
             """Stage 2 at one T0: graph (split at the splat), matching, PnP, keep_t0."""
             feats2, split = self.stage2_features(prep, feats1, T0)
             prior = T0 if self.spec.pose.t0_hypothesis else None
-            reg2 = match_and_solve(feats2, prep, self.spec, method=method, prior=prior, seed=seed, **masks)
+            reg2 = match_and_solve(feats2, prep, self.spec, method=method, prior=prior, T0=T0, seed=seed,
+                                   **masks)  # fmt: skip
             return refine_result(reg2, T0, prep, self.spec), {
                 "splat": split["splat"],
                 "stage2": split["total"] - split["splat"],

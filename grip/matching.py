@@ -31,6 +31,33 @@ class MatchingConfig:
     max_correspondences: int = 2048
     patch_max_points: int = 128
     patch_min_points: int = 5
+    # stage 2 with a T0 (ours; issue 16): match only near T0's projection. A patch / node pair is a
+    # candidate when the node projects within prior_radius_c of the patch centre, a fine pixel / point
+    # pair when the point projects within prior_radius_f of the pixel; pixels at the pose's reference
+    # width (pnp.reference_width), None: no window (the paper's global matching)
+    prior_radius_c: float | None = None
+    prior_radius_f: float | None = None
+
+
+@dataclass(frozen=True)
+class PriorWindow:
+    """Where T0 puts things, for windowed matching: original-image (u, v) of the patch centres (M, 2), the
+    nodes' T0 projections (N_c, 2), the fine pixel centres (H_f*W_f, 2) and the fine points' T0
+    projections (N_f, 2) (NaN behind the camera: never a candidate), and the two radii in original-image
+    pixels (None: that level unwindowed)."""
+
+    patch_uv: np.ndarray
+    node_uv: np.ndarray
+    pixel_uv: np.ndarray
+    point_uv: np.ndarray
+    radius_c: float | None
+    radius_f: float | None
+
+
+def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """|a_i - b_j| <= radius for (..., A, 2) x (..., B, 2) -> (..., A, B) bool (NaN: False)."""
+    d2 = ((a[..., :, None, :] - b[..., None, :, :]) ** 2).sum(-1)
+    return d2 <= radius * radius
 
 
 @dataclass
@@ -113,12 +140,16 @@ def coarse_matching(
     k: int = 3,
     max_distance: float = 0.75,
     min_pairs: int = 96,
+    allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual top-k patch/node pairs. Pairs are kept if their feature distance
     sqrt(2 - 2 cos) <= ``max_distance``; when fewer pass, the ``min_pairs`` best mutual pairs are kept,
     and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
+    ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all).
     Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
     sim = np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T  # (M, N_c)
+    if allowed is not None:
+        sim[~np.asarray(allowed, bool)] = -np.inf
     if img_mask is not None:
         sim[~np.asarray(img_mask, bool)] = -np.inf
     if pcd_mask is not None:
@@ -159,11 +190,13 @@ def fine_matching(
     img_pixel_mask: np.ndarray | None = None,
     k: int = 1,
     min_similarity: float = 0.75,
+    window: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual top-k between the fine pixels of each matched patch and the points of its node.
     img_feats_f (H_f*W_f, C), pcd_feats_f (N_f, C), img_patch_index (M, r*r), pcd_patch_index /
-    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,). Returns pixel (K,), point (K,) indices
-    and cosine scores (K,), unsorted."""
+    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,); ``window`` (pixel_uv (H_f*W_f, 2), point_uv
+    (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
+    indices and cosine scores (K,), unsorted."""
     if len(coarse_img) == 0:
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0, np.float32)
@@ -180,6 +213,11 @@ def fine_matching(
     if img_pixel_mask is not None:
         pm = np.asarray(img_pixel_mask, bool)[pix]  # (P, R)
         sim[~np.broadcast_to(pm[:, :, None], sim.shape)] = -np.inf
+    if window is not None:
+        pixel_uv, point_uv, radius = window
+        point_pad = np.concatenate([np.asarray(point_uv, np.float64), np.full((1, 2), np.nan)])
+        sim[~within(np.asarray(pixel_uv, np.float64)[pix], point_pad[np.minimum(pts, len(point_uv))],
+                    radius)] = -np.inf  # fmt: skip
     mutual = _mutual_topk(sim, k) & (sim > min_similarity)
     p, r, s = np.nonzero(mutual)
     return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), sim[p, r, s].astype(np.float32)
@@ -211,10 +249,16 @@ def match(
     *,
     img_patch_mask: np.ndarray | None = None,
     img_pixel_mask: np.ndarray | None = None,
+    prior: PriorWindow | None = None,
 ) -> Correspondences:
     """Coarse mutual top-k -> fine mutual top-k -> best ``config.max_correspondences`` (see module doc).
     ``img_patch_mask`` (M,) / ``img_pixel_mask`` (H_f*W_f,) mask patches/pixels without valid depth when
-    depth is known (never at inference without depth)."""
+    depth is known (never at inference without depth); ``prior``: match only near T0's projections."""
+    allowed = window = None
+    if prior is not None and prior.radius_c is not None:
+        allowed = within(prior.patch_uv, prior.node_uv, prior.radius_c)
+    if prior is not None and prior.radius_f is not None:
+        window = (prior.pixel_uv, prior.point_uv, prior.radius_f)
     ci, cp, cs = coarse_matching(
         img_feats_c,
         pcd_feats_c,
@@ -223,6 +267,7 @@ def match(
         k=config.coarse_k,
         max_distance=config.coarse_max_distance,
         min_pairs=config.coarse_min_pairs,
+        allowed=allowed,
     )
     pi, qi, sc = fine_matching(
         img_feats_f,
@@ -235,6 +280,7 @@ def match(
         img_pixel_mask=img_pixel_mask,
         k=config.fine_k,
         min_similarity=config.fine_min_similarity,
+        window=window,
     )
     pi, qi, sc = top_correspondences(pi, qi, sc, config.max_correspondences)
     return Correspondences(pi, qi, sc, ci, cp, cs)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from grip import geometry
-from grip.matching import Correspondences, coarse_correspondences, match
+from grip.matching import Correspondences, PriorWindow, coarse_correspondences, match
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
 from grip.preprocess import Prepared, coarse_pixels, fine_pixels
@@ -111,6 +111,30 @@ def coarse_prior(
     return T
 
 
+def project_at(T_camera_from_cloud: np.ndarray, points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Original-image (u, v) (N, 2) of cloud points (N, 3) at a pose (4, 4) with K (3, 3); inf behind the
+    camera (never within a window)."""
+    cam = geometry.transform_points(np.asarray(T_camera_from_cloud, np.float64), points)
+    return geometry.project(cam, K)[0]
+
+
+def prior_window(T0: np.ndarray, prep: Prepared, spec: InferenceSpec) -> PriorWindow | None:
+    """The T0 window of stage 2's matching (matching.prior_radius_c / _f, pixels at pose.reference_width)
+    or None when both radii are None."""
+    mc = spec.matching
+    if mc.prior_radius_c is None and mc.prior_radius_f is None:
+        return None
+    scale = reference_scale(spec.pose.reference_width, prep.image_hw[1])
+    return PriorWindow(
+        coarse_pixels(spec, prep.image_hw),
+        project_at(T0, prep.pyramid.points[-1], prep.K),
+        fine_pixels(spec, prep.image_hw),
+        project_at(T0, prep.pyramid.points[0], prep.K),
+        None if mc.prior_radius_c is None else float(mc.prior_radius_c) * scale,
+        None if mc.prior_radius_f is None else float(mc.prior_radius_f) * scale,
+    )
+
+
 def match_and_solve(
     feats: tuple[np.ndarray, ...],
     prep: Prepared,
@@ -120,17 +144,21 @@ def match_and_solve(
     img_patch_mask: np.ndarray | None = None,
     img_pixel_mask: np.ndarray | None = None,
     prior: np.ndarray | None = None,
+    T0: np.ndarray | None = None,
     seed: int = 0,
 ) -> StageResult:
     """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features of a stage
     -> grip.matching.match -> :func:`solve_pose` (``prior``: its first hypothesis; without one and with
     ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
-    benchmark protocol's; the engine passes none."""
+    benchmark protocol's; the engine passes none. With matching.prior_radius_* the matches
+    are searched only near ``T0``'s projections (stage 2's initial pose; :func:`prior_window`)."""
     img_c, pcd_c, img_f, pcd_f = feats
     t = time.perf_counter()
+    window = None if T0 is None else prior_window(T0, prep, spec)
     m = match(
         img_c, pcd_c, img_f, pcd_f, prep.img_patch_index, prep.pcd_patch_index, prep.pcd_patch_mask,
         prep.pcd_node_mask, spec.matching, img_patch_mask=img_patch_mask, img_pixel_mask=img_pixel_mask,
+        prior=window,
     )  # fmt: skip
     pixels = fine_pixels(spec, prep.image_hw)[m.pixel_index]
     points = prep.pyramid.points[0][m.point_index].astype(np.float64)

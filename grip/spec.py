@@ -77,9 +77,13 @@ class InferenceSpec:
 
 
 def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
-    """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False)."""
+    """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False, the matching's
+    ``prior_radius_*`` only when set: a model with the defaults writes the manifest it wrote before them)."""
     out = dataclasses.asdict(spec)
     out["pyramid"]["neighbor_limits"] = list(spec.pyramid.neighbor_limits)
+    for key in ("prior_radius_c", "prior_radius_f"):
+        if out["matching"][key] is None:
+            del out["matching"][key]
     if spec.pose.keep_t0:  # the default, also what a manifest without the key means (PoseSettings)
         del out["pose"]["keep_t0"]
     return out

@@ -23,7 +23,9 @@ from grip.commands_eval import (
     initial_pose_config,
     pair_indices,
     parse_noise,
+    parse_prior_window,
     primary_t0_inliers,
+    prior_window_config,
     report,
     t0_entries_from_pairs,
     t0_pair,
@@ -51,6 +53,9 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, t0_hypothesis=False))
     if args.no_keep_t0:
         cfg = cfg.replace(pnp=dataclasses.replace(cfg.pnp, keep_t0=False))
+    window = parse_prior_window(args.prior_window)
+    if window is not None:
+        cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, **window))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -96,6 +101,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "depth_mask": depth_mask, "t0_hypothesis": stage == 2 and cfg.pnp.t0_hypothesis,
         "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
+        "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
         "step": card.get("step"), "shard": args.shard,
     })  # fmt: skip
     if stage == 2:

@@ -71,6 +71,7 @@ def match_and_solve(
     method: str | None = None,
     use_depth_mask: bool = True,
     prior: np.ndarray | None = None,
+    T0: np.ndarray | None = None,
 ) -> StageResult:
     """grip.pipeline.match_and_solve (the engine's matching and PnP) on a sample's features
     (img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)). ``use_depth_mask`` masks image
@@ -79,7 +80,8 @@ def match_and_solve(
     masks = {}
     if use_depth_mask:
         masks = {"img_patch_mask": sample.img_patch_mask, "img_pixel_mask": sample.depth_f.reshape(-1) > 0}
-    return pipeline.match_and_solve(feats, sample, inference_spec(cfg), method=method, prior=prior, **masks)
+    return pipeline.match_and_solve(feats, sample, inference_spec(cfg), method=method, prior=prior, T0=T0,
+                                    **masks)  # fmt: skip
 
 
 def register_sample(

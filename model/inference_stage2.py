@@ -103,7 +103,8 @@ def register_sample_stage2(
         feats = tensors_numpy(out.img_feats_c, out.pcd_feats_c, out.img_feats_f, out.pcd_feats_f)
         stage2_ms = 1000.0 * (time.perf_counter() - t)  # the network, the splat inside
         prior = T_init if cfg.pnp.t0_hypothesis else None
-        reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior)
+        reg2 = match_and_solve(feats, sample, cfg, method=method, use_depth_mask=use_depth_mask, prior=prior,
+                               T0=T_init)  # fmt: skip
         # keep T0 unless the refined pose has more support
         return refine_result(reg2, T_init, sample, spec), {"splat": None, "stage2": stage2_ms}
 

@@ -403,9 +403,8 @@ def test_load_test_end_to_end(server, tmp_path, capsys, monkeypatch):
         assert 0 < lv["server_total_ms_p50"] <= lat["max"]
     assert _is_png(png)
 
-    # without the key: every answer a 401, counted by status; bounded by time, not count. The service answers
-    # 401 before reading the upload and closes the connection with the body unread, so some clients get a
-    # connection reset (ReadError) instead of the 401: counted by exception type
+    # without the key: every answer a 401, counted by status; bounded by time, not count (the service drains
+    # the upload before it refuses, so no refusal reaches the client as a connection reset)
     assert (
         main(
             [*args[:-2], "--concurrency", "2", "--requests", "100000", "--duration", "1", "--json", str(out)]
@@ -415,9 +414,7 @@ def test_load_test_end_to_end(server, tmp_path, capsys, monkeypatch):
     lv = json.loads(out.read_text())["levels"][0]
     assert lv["stop"] == "duration" and 2 <= lv["requests"] < 100000 and lv["ok"] == 0
     errors = lv["errors"]
-    assert (
-        set(errors) <= {"401", "ReadError", "RemoteProtocolError", "WriteError"} and errors.get("401", 0) >= 1
-    )
+    assert errors == {"401": lv["requests"]}
     assert sum(errors.values()) == lv["requests"] and lv["success_share"] is None and lv["wall_s"] < 5
     assert "no request got a 200" in capsys.readouterr().err
 

@@ -344,27 +344,54 @@ def _histogram(values: Sequence[float]) -> list[int]:
 
 @dataclass(frozen=True, eq=False)
 class PrepareSettings:
-    """The validated settings of one :func:`prepare_benchmark` run (``image_stride`` and ``min_overlap``
-    resolved to the values used)."""
+    """The settings of one :func:`prepare_benchmark` run, validated on construction (GripInputError names a
+    bad one); ``image_stride`` (None: ``frames_per_fragment``) and ``min_overlap`` (None: the format's
+    default) are resolved to the values used."""
 
     fmt: str
-    frames_per_fragment: int
-    image_stride: int
-    image_offset: int
-    min_overlap: float
-    split_by: str  # as given ("auto" stays "auto": the summary records the request)
-    scene_lists: dict[str, str] | None
-    all_split: str
-    val: bool
-    voxel: float
-    max_points: int | None
-    seed: int
-    fragment_frame: str
-    K: np.ndarray | None
-    max_depth: float
-    overlap_radius: float
-    prefilter: bool
-    workers: int
+    frames_per_fragment: int = 25
+    image_stride: int | None = None
+    image_offset: int = 0
+    min_overlap: float | None = None
+    split_by: str = "auto"  # as given ("auto" stays "auto": the summary records the request)
+    scene_lists: dict[str, str] | None = None
+    all_split: str = "test"
+    val: bool = True
+    voxel: float = fusion.DEFAULT_VOXEL
+    max_points: int | None = None
+    seed: int = 0
+    fragment_frame: str = "world"
+    K: np.ndarray | None = None
+    max_depth: float = datasets.DEFAULT_MAX_DEPTH
+    overlap_radius: float = fusion.OVERLAP_RADIUS
+    prefilter: bool = True
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        fmt = self.fmt
+        if fmt not in datasets.FORMATS:
+            raise GripInputError(
+                "format", f"unknown format {fmt!r}; choose one of {', '.join(datasets.FORMATS)}"
+            )
+        if self.frames_per_fragment < 1:
+            raise GripInputError("frames_per_fragment", f"must be >= 1, got {self.frames_per_fragment}")
+        stride = self.frames_per_fragment if self.image_stride is None else int(self.image_stride)
+        if stride < 1 or self.image_offset < 0:
+            raise GripInputError(
+                "image_stride",
+                f"need image_stride >= 1 and image_offset >= 0, got {stride}, {self.image_offset}",
+            )
+        thr = DEFAULT_MIN_OVERLAP[fmt] if self.min_overlap is None else float(self.min_overlap)
+        if not 0.0 <= thr <= 1.0:
+            raise GripInputError("min_overlap", f"must lie in [0, 1], got {thr}")
+        if self.max_points is not None and self.max_points < 1:
+            raise GripInputError("max_points", f"must be >= 1, got {self.max_points}")
+        if self.fragment_frame not in FRAGMENT_FRAMES:
+            raise GripInputError(
+                "fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {self.fragment_frame!r}"
+            )
+        object.__setattr__(self, "image_stride", stride)  # frozen: resolve in place once
+        object.__setattr__(self, "min_overlap", thr)
 
     def summary(self) -> dict[str, Any]:
         """The ``settings`` entry of summary.json."""
@@ -382,66 +409,6 @@ class PrepareSettings:
             "split_by": self.split_by,
             "prefilter": self.prefilter,
         }
-
-
-def _validate_settings(
-    fmt: str,
-    *,
-    frames_per_fragment: int,
-    image_stride: int | None,
-    image_offset: int,
-    min_overlap: float | None,
-    split_by: str,
-    scene_lists: dict[str, str] | None,
-    all_split: str,
-    val: bool,
-    voxel: float,
-    max_points: int | None,
-    seed: int,
-    fragment_frame: str,
-    K: np.ndarray | None,
-    max_depth: float,
-    overlap_radius: float,
-    prefilter: bool,
-    workers: int,
-) -> PrepareSettings:
-    """:class:`PrepareSettings` from :func:`prepare_benchmark`'s keywords; GripInputError names a bad one."""
-    if fmt not in datasets.FORMATS:
-        raise GripInputError("format", f"unknown format {fmt!r}; choose one of {', '.join(datasets.FORMATS)}")
-    if frames_per_fragment < 1:
-        raise GripInputError("frames_per_fragment", f"must be >= 1, got {frames_per_fragment}")
-    stride = frames_per_fragment if image_stride is None else int(image_stride)
-    if stride < 1 or image_offset < 0:
-        raise GripInputError(
-            "image_stride", f"need image_stride >= 1 and image_offset >= 0, got {stride}, {image_offset}"
-        )
-    thr = DEFAULT_MIN_OVERLAP[fmt] if min_overlap is None else float(min_overlap)
-    if not 0.0 <= thr <= 1.0:
-        raise GripInputError("min_overlap", f"must lie in [0, 1], got {thr}")
-    if max_points is not None and max_points < 1:
-        raise GripInputError("max_points", f"must be >= 1, got {max_points}")
-    if fragment_frame not in FRAGMENT_FRAMES:
-        raise GripInputError("fragment_frame", f"must be one of {FRAGMENT_FRAMES}, got {fragment_frame!r}")
-    return PrepareSettings(
-        fmt=fmt,
-        frames_per_fragment=frames_per_fragment,
-        image_stride=stride,
-        image_offset=image_offset,
-        min_overlap=thr,
-        split_by=split_by,
-        scene_lists=scene_lists,
-        all_split=all_split,
-        val=val,
-        voxel=voxel,
-        max_points=max_points,
-        seed=seed,
-        fragment_frame=fragment_frame,
-        K=K,
-        max_depth=max_depth,
-        overlap_radius=overlap_radius,
-        prefilter=prefilter,
-        workers=workers,
-    )
 
 
 def _clear_output(bench: Path, overwrite: bool) -> None:
@@ -681,64 +648,34 @@ def prepare_benchmark(
     root: str | Path,
     out: str | Path,
     *,
-    frames_per_fragment: int = 25,
-    image_stride: int | None = None,
-    image_offset: int = 0,
-    min_overlap: float | None = None,
-    split_by: str = "auto",
-    scene_lists: dict[str, str] | None = None,
-    all_split: str = "test",
-    val: bool = True,
-    voxel: float = fusion.DEFAULT_VOXEL,
-    max_points: int | None = None,
-    seed: int = 0,
-    fragment_frame: str = "world",
-    K: np.ndarray | None = None,
-    max_depth: float = datasets.DEFAULT_MAX_DEPTH,
-    overlap_radius: float = fusion.OVERLAP_RADIUS,
-    prefilter: bool = True,
-    workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    **options: Any,
 ) -> dict[str, Any]:
     """Build the benchmark under ``out`` (see the module docstring); returns the summary (= summary.json).
+    ``options``: the :class:`PrepareSettings` fields (frames_per_fragment, image_stride, min_overlap, ...).
 
-    The steps: ``_validate_settings``; clear ``out``; open the dataset and :func:`assign_splits`;
+    The steps: validate the settings; clear ``out``; open the dataset and :func:`assign_splits`;
     ``_group_sequences``; per group, ``_build_fragment`` and ``_pair_record`` against the sampled
     images; ``_write_metadata``; ``_build_summary`` -> summary.json."""
     t_start = time.perf_counter()
-    settings = _validate_settings(
-        fmt,
-        frames_per_fragment=frames_per_fragment,
-        image_stride=image_stride,
-        image_offset=image_offset,
-        min_overlap=min_overlap,
-        split_by=split_by,
-        scene_lists=scene_lists,
-        all_split=all_split,
-        val=val,
-        voxel=voxel,
-        max_points=max_points,
-        seed=seed,
-        fragment_frame=fragment_frame,
-        K=K,
-        max_depth=max_depth,
-        overlap_radius=overlap_radius,
-        prefilter=prefilter,
-        workers=workers,
-    )
+    try:
+        settings = PrepareSettings(fmt, **options)
+    except TypeError as exc:  # an unknown keyword
+        raise GripInputError("prepare_benchmark", str(exc)) from None
     bench = Path(out)
     _clear_output(bench, overwrite)
 
-    scenes = datasets.open_dataset(fmt, root, K=K, max_depth=max_depth)
+    scenes = datasets.open_dataset(fmt, root, K=settings.K, max_depth=settings.max_depth)
     assignment, notes = assign_splits(
-        scenes, fmt, split_by, scene_lists=scene_lists, all_split=all_split, val=val
-    )
+        scenes, fmt, settings.split_by, scene_lists=settings.scene_lists, all_split=settings.all_split,
+        val=settings.val,
+    )  # fmt: skip
     for sc in scenes:
         notes.extend(f"scene {sc.name}: {n}" for n in sc.notes)
     if not assignment:
         raise GripInputError(str(root), "no sequence was assigned to any split")
-    groups, n_fragments, short_notes = _group_sequences(scenes, assignment, frames_per_fragment)
+    groups, n_fragments, short_notes = _group_sequences(scenes, assignment, settings.frames_per_fragment)
     tally = _Tally(notes + short_notes)
 
     from tqdm import tqdm

@@ -91,3 +91,19 @@ def checkpoints(tmp_path_factory, cfg):
     save_checkpoint(paths["stage1"], s1, cfg, {"stage": 1, "step": 0}, None)
     save_checkpoint(paths["stage2"], net, cfg, {"stage": 2, "step": 0}, None)
     return paths
+
+
+@pytest.fixture(scope="module")
+def pair(bench):
+    """The first test pair of :func:`bench` (a grip.benchmark.Pair)."""
+    from grip.benchmark import load_pairs
+
+    return load_pairs(bench, "test")[0]
+
+
+@pytest.fixture(scope="module")
+def bundle(checkpoints, tmp_path_factory):
+    """The ONNX bundle of the tiny stage-2 checkpoint (exported once per process: test_service_support)."""
+    from test_service_support import tiny_bundle
+
+    return tiny_bundle(checkpoints["stage2"], tmp_path_factory.mktemp("service-bundle"))

@@ -43,11 +43,6 @@ def bundles(checkpoints, tmp_path_factory):
     return {name: (export_bundle(checkpoints[name], out / name), out / name) for name in ("stage1", "stage2")}
 
 
-@pytest.fixture(scope="module")
-def pair(bench):
-    return load_pairs(bench, "test")[0]
-
-
 def _registrar(path):
     from grip.engine import Registrar
 

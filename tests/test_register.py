@@ -10,7 +10,6 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip import geometry, io  # noqa: E402
-from grip.benchmark import load_pairs  # noqa: E402
 from grip.cli import main  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
@@ -20,11 +19,6 @@ RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlie
 # DESIGN §5's timing keys, plus stage 1's matching and PnP and the final matching apart
 TIMING_KEYS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total", "stage1_matching",
                "stage1_pose", "matching"}  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def pair(bench):
-    return load_pairs(bench, "test")[0]
 
 
 def _fx(K):

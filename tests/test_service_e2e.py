@@ -20,26 +20,15 @@ pytest.importorskip("fastapi")
 pytest.importorskip("torch")
 pytest.importorskip("onnxscript")
 
-from test_service_support import Server, assert_error, npy_bytes, ply_bytes, request_parts, tiny_bundle  # noqa: E402
+from test_service_support import Server, assert_error, npy_bytes, ply_bytes, request_parts  # noqa: E402
 
 from grip import geometry, io  # noqa: E402
-from grip.benchmark import load_pairs  # noqa: E402
 from grip.cli import main  # noqa: E402
 
 pytestmark = [pytest.mark.torch]
 RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "correspondences",
                  "stage1", "stage2", "timings_ms", "model"}  # fmt: skip
 HTTP_TIMINGS = {"decode", "preprocess", "stage1", "splat", "stage2", "pose", "total"}
-
-
-@pytest.fixture(scope="module")
-def bundle(checkpoints, tmp_path_factory):
-    return tiny_bundle(checkpoints["stage2"], tmp_path_factory.mktemp("service-bundle"))
-
-
-@pytest.fixture(scope="module")
-def pair(bench):
-    return load_pairs(bench, "test")[0]
 
 
 @pytest.fixture(scope="module")

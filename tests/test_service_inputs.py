@@ -28,27 +28,15 @@ from test_service_support import (  # noqa: E402
     ply_bytes,
     png_bytes,
     request_parts,
-    tiny_bundle,
 )
 
 from grip import io  # noqa: E402
-from grip.benchmark import load_pairs  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.limits import declared_points, image_size  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
 pytestmark = [pytest.mark.torch]
 LIMITS = {"max_points": 25_000, "max_image_pixels": 1_000_000, "max_body_bytes": 2_000_000}
-
-
-@pytest.fixture(scope="module")
-def bundle(checkpoints, tmp_path_factory):
-    return tiny_bundle(checkpoints["stage2"], tmp_path_factory.mktemp("service-bundle"))
-
-
-@pytest.fixture(scope="module")
-def pair(bench):
-    return load_pairs(bench, "test")[0]
 
 
 def _client(bundle, **settings):

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from grip import geometry
+from grip.errors import GripInputError
 from grip.matching import Correspondences, PriorWindow, coarse_correspondences, match
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
@@ -209,8 +210,6 @@ MAX_HYPOTHESES = 8
 
 def check_hypotheses(hypotheses: Any, source: str = "hypotheses") -> int:
     """An int in 1..:data:`MAX_HYPOTHESES`; GripInputError otherwise."""
-    from grip.errors import GripInputError
-
     if isinstance(hypotheses, bool) or not isinstance(hypotheses, (int, np.integer)):
         raise GripInputError(source, f"must be an integer 1..{MAX_HYPOTHESES}, got {hypotheses!r}",
                              field="hypotheses")  # fmt: skip
@@ -357,8 +356,6 @@ def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_p
     """A finite 4x4 T_camera_from_cloud as float64, or None; GripInputError otherwise."""
     if initial_pose is None:
         return None
-    from grip.errors import GripInputError
-
     T = np.asarray(initial_pose, np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise GripInputError(source, "must be a finite 4x4 T_camera_from_cloud", field="shape")

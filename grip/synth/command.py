@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from grip.synth.generate import generate, parse_size
+from grip.synth.clutter import LEVELS
+from grip.synth.generate import DEFAULT_CLUTTER, generate, parse_size
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,6 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=5,
         help="every N-th scene is a test scene using the reserved test textures (0: none)",
+    )
+    parser.add_argument(
+        "--clutter",
+        type=int,
+        default=DEFAULT_CLUTTER,
+        choices=LEVELS,
+        help="0: bare rooms (generator 1.0.0); 1: shelves, wall relief and floor objects (default 1)",
     )
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -35,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         test_every=args.test_every,
         workers=args.workers,
+        clutter=args.clutter,
         progress=not args.quiet,
     )
     print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")

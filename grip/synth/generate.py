@@ -24,11 +24,13 @@ from grip.errors import GripInputError
 from grip.geometry import K_7SCENES, resize_intrinsics
 from grip.io import write_depth, write_image
 from grip.synth import sensor
+from grip.synth.clutter import LEVELS
 from grip.synth.render import Renderer, cast
 from grip.synth.scene import Scene, make_scene
 from grip.synth.trajectory import make_trajectory
 
-GENERATOR_VERSION = "1.0.0"
+GENERATOR_VERSION = "1.1.0"  # 1.1.0: clutter levels (grip.synth.clutter); level 0 = the rooms of 1.0.0
+DEFAULT_CLUTTER = 1
 DEFAULT_SIZE = (640, 480)
 CHECK_SIZE = (64, 48)  # low-resolution view check used while building trajectories
 
@@ -64,10 +66,10 @@ def _seed_of(*keys: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(k) for k in keys])
 
 
-def build_scene(seed: int, index: int, test_every: int = 5) -> Scene:
+def build_scene(seed: int, index: int, test_every: int = 5, clutter: int = DEFAULT_CLUTTER) -> Scene:
     role = scene_role(index, test_every)
     scene_seed = int(_seed_of(seed, index).generate_state(1)[0])
-    return make_scene(scene_seed, scene_name(index), role)
+    return make_scene(scene_seed, scene_name(index), role, clutter)
 
 
 def _view_check(check: Renderer):
@@ -124,8 +126,8 @@ def render_sequence(
 
 
 def _write_sequence(job: tuple) -> int:
-    out_dir, seed, index, seq, frames, size, test_every, progress_queue = job
-    scene = build_scene(seed, index, test_every)
+    out_dir, seed, index, seq, frames, size, test_every, clutter, progress_queue = job
+    scene = build_scene(seed, index, test_every, clutter)
     poses = sequence_poses(scene, seed, index, seq, frames)
     seq_dir = Path(out_dir) / scene.name / f"seq-{seq:02d}"
     seq_dir.mkdir(parents=True, exist_ok=True)
@@ -141,7 +143,14 @@ def _write_sequence(job: tuple) -> int:
 
 
 def _write_scene_files(
-    out_dir: Path, scene: Scene, seed: int, index: int, sequences: int, frames: int, size: tuple[int, int]
+    out_dir: Path,
+    scene: Scene,
+    seed: int,
+    index: int,
+    sequences: int,
+    frames: int,
+    size: tuple[int, int],
+    clutter: int,
 ) -> None:
     sdir = out_dir / scene.name
     sdir.mkdir(parents=True, exist_ok=True)
@@ -156,6 +165,7 @@ def _write_scene_files(
         "seed": int(seed),
         "index": int(index),
         "scene_seed": int(scene.seed),
+        "clutter": int(clutter),
         "role": scene.role,
         "texture_split": "test" if scene.role == "test" else "train",
         "textures": scene.texture_names(),
@@ -197,15 +207,19 @@ def generate(
     *,
     test_every: int = 5,
     workers: int = 1,
+    clutter: int = DEFAULT_CLUTTER,
     progress: bool = True,
 ) -> list[Path]:
     """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
 
     Scene i is a test scene (test textures only, all sequences in TestSplit) when (i + 1) % test_every == 0.
-    ``workers`` > 1 renders sequences in parallel processes (the output is the same).
+    ``workers`` > 1 renders sequences in parallel processes (the output is the same). ``clutter`` picks the
+    clutter level (grip.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0).
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
+    if clutter not in LEVELS:
+        raise GripInputError("--clutter", f"clutter level must be one of {list(LEVELS)}, got {clutter}")
     if sequences > 99:
         raise GripInputError("generate", "at most 99 sequences per scene (seq-XX)")
     size = (int(size[0]), int(size[1]))
@@ -213,11 +227,11 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     dirs = []
     for i in range(scenes):
-        scene = build_scene(seed, i, test_every)
-        _write_scene_files(out, scene, seed, i, sequences, frames, size)
+        scene = build_scene(seed, i, test_every, clutter)
+        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter)
         dirs.append(out / scene.name)
     jobs = [
-        (str(out), seed, i, s, frames, size, test_every)
+        (str(out), seed, i, s, frames, size, test_every, clutter)
         for i in range(scenes)
         for s in range(1, sequences + 1)
     ]

@@ -542,8 +542,10 @@ def _chair(b: _Builder, p: np.ndarray, yaw: float, seat: int, frame: int) -> Non
 
 
 # ----------------------------------------------------------------------------- scene
-def make_scene(seed: int, name: str = "synth-000", role: str = "train") -> Scene:
-    """A random room for ``seed``; ``role`` "test" uses only the test textures (see textures.py)."""
+def make_scene(seed: int, name: str = "synth-000", role: str = "train", clutter: int = 0) -> Scene:
+    """A random room for ``seed``; ``role`` "test" uses only the test textures (see textures.py);
+    ``clutter`` > 0 adds the shelves, relief and floor objects of grip.synth.clutter (its own random stream:
+    the base room is the same for every level)."""
     split = "test" if role == "test" else "train"
     r = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE2E]))
     b = _Builder(r, split)
@@ -664,6 +666,10 @@ def make_scene(seed: int, name: str = "synth-000", role: str = "train") -> Scene
     amb = r.uniform(0.08, 0.2)
     ambient = (amb * r.uniform(0.95, 1.05), amb, amb * r.uniform(0.95, 1.1))
 
+    if clutter:
+        from grip.synth.clutter import add_clutter  # clutter builds on this module's parts
+
+        add_clutter(b, (Lx, Ly, H), (x0, y0, x1, y1), seed, clutter)
     interest = b.interest or [np.array([Lx / 2, Ly / 2, 0.8])]
     return Scene(
         name=name,

@@ -1,0 +1,109 @@
+"""How much of a benchmark's geometry is not a plane: the share of non-planar level-0 points of its fragments.
+
+A point branch that sees only XYZ can tell places apart only where the surface is not flat. For every
+fragment of the split, the cloud is voxelised to level 0 of the point pyramid (5 cm, the cpu-e16 base voxel);
+a level-0 point is *non-planar* when the RMS distance of its neighbours within ``radius`` (12.5 cm) from their
+best-fit plane exceeds ``tol`` (1 cm) (the square root of the smallest eigenvalue of their covariance).
+Edges, corners, shelves and objects count; a wall, a floor or a table top does not.
+
+    python benchmarks/planarity.py --bench data/synth-c1 --split train [--max-fragments 200] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm import tqdm
+
+from grip import benchmark, io
+from grip.pyramid import voxel_subsample
+
+LEVEL0_VOXEL = 0.05
+RADIUS = 0.125
+MAX_ANGLE = 30.0
+MIN_NEIGHBORS = 6
+
+
+def normals(points: np.ndarray, radius: float = RADIUS) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N,3) of points (N,3) from their neighbours within ``radius``, and (N,) bool: whether a
+    point had >= MIN_NEIGHBORS neighbours (itself included); the others get a zero normal."""
+    tree = cKDTree(points)
+    nbs = tree.query_ball_point(points, radius)
+    out = np.zeros((len(points), 3))
+    ok = np.array([len(nb) >= MIN_NEIGHBORS for nb in nbs], dtype=bool)
+    for i in np.flatnonzero(ok):
+        out[i] = np.linalg.eigh(np.cov(points[nbs[i]].T, bias=True))[1][:, 0]
+    return out, ok
+
+
+def nonplanar_mask(points: np.ndarray, radius: float = RADIUS, max_angle: float = MAX_ANGLE) -> np.ndarray:
+    """(N,) bool: the points (N,3) with a neighbour within ``radius`` whose normal is more than ``max_angle``
+    degrees from their own (both normals from >= MIN_NEIGHBORS points; sparser points count as planar)."""
+    points = np.asarray(points, dtype=np.float64)
+    n, ok = normals(points, radius)
+    cos_max = np.cos(np.radians(max_angle))
+    out = np.zeros(len(points), dtype=bool)
+    for i, nb in enumerate(cKDTree(points).query_ball_point(points, radius)):
+        if ok[i]:
+            nb = np.asarray(nb)[ok[nb]]
+            out[i] = bool(np.abs(n[nb] @ n[i]).min() < cos_max)
+    return out
+
+
+def fragment_share(cloud: np.ndarray) -> tuple[int, int]:
+    """(non-planar, all) level-0 points of one fragment cloud (N,3)."""
+    level0 = voxel_subsample(cloud, LEVEL0_VOXEL)
+    return int(nonplanar_mask(level0).sum()), len(level0)
+
+
+def benchmark_share(bench: str | Path, split: str, max_fragments: int | None = None) -> dict:
+    """Non-planar share (%) over the distinct fragments of ``split`` (every k-th one to stay under
+    ``max_fragments``), overall and per scene."""
+    seen: dict[Path, str] = {}
+    for pair in benchmark.load_pairs(bench, split):
+        seen.setdefault(pair.cloud, pair.scene)
+    clouds = sorted(seen)
+    if max_fragments and len(clouds) > max_fragments:
+        clouds = clouds[:: -(-len(clouds) // max_fragments)]
+    per_scene: dict[str, list[int]] = {}
+    for path in tqdm(clouds, desc="planarity", unit="fragment"):
+        nonplanar, total = fragment_share(io.read_cloud(path))
+        acc = per_scene.setdefault(seen[path], [0, 0])
+        acc[0] += nonplanar
+        acc[1] += total
+    hits = sum(v[0] for v in per_scene.values())
+    total = sum(v[1] for v in per_scene.values())
+    return {
+        "bench": str(bench),
+        "split": split,
+        "fragments": len(clouds),
+        "level0_points": total,
+        "nonplanar_pct": round(100.0 * hits / max(total, 1), 2),
+        "per_scene_pct": {k: round(100.0 * v[0] / max(v[1], 1), 2) for k, v in sorted(per_scene.items())},
+        "definition": {"voxel_m": LEVEL0_VOXEL, "radius_m": RADIUS, "max_normal_angle_deg": MAX_ANGLE},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--bench", required=True, help="a benchmark folder (grip data prepare)")
+    ap.add_argument("--split", default="train")
+    ap.add_argument("--max-fragments", type=int, default=200, help="evaluate at most this many fragments")
+    ap.add_argument("--json", help="write the result here")
+    args = ap.parse_args(argv)
+    out = benchmark_share(args.bench, args.split, args.max_fragments)
+    print(
+        f"{out['bench']} [{out['split']}]: {out['nonplanar_pct']:.1f} % of {out['level0_points']:,} level-0 "
+        f"points non-planar ({out['fragments']} fragments)"
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -57,7 +57,7 @@ def test_clutter_covers_part_of_the_bare_room_in_view():
     K = camera_matrix((64, 48))
     share = {0: [], 1: []}
     for index in (0, 2):
-        poses = sequence_poses(build_scene(5, index, clutter=0), 5, index, 1, 40)[::8]
+        poses = sequence_poses(build_scene(5, index, clutter=1), 5, index, 1, 40)[::8]  # fits both rooms
         for level in share:
             r = Renderer(build_scene(5, index, clutter=level), K, 64, 48, shadows=False)
             for T in poses:

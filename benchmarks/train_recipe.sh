@@ -36,14 +36,15 @@ S2_HOURS=${S2_HOURS:-3.0}
 
 log() { printf '[train_recipe %s] %s\n' "$(date -u +%H:%M:%S)" "$*"; }
 
-# 1. the synthetic scenes (byte-identical for the seed: a partial folder is rendered again); done = the last
+# 1. the synthetic scenes (synth-s3: the bare rooms of generator 1.0.0, --clutter 0; byte-identical for the
+# seed: a partial folder is rendered again); done = the last
 # frame of the last room's last path is there
 if [[ -f "$RAW/synth-035/seq-03/frame-000199.pose.txt" ]]; then
   log "skip synth: $RAW is complete"
 else
   log "synth -> $RAW"
   "$GRIP" data synth --out "$RAW" --scenes 36 --sequences 3 --frames 200 --size 320x240 --seed 0 \
-    --workers "$WORKERS"
+    --clutter 0 --workers "$WORKERS"
 fi
 
 # 2. the benchmark (fragments, pairs, splits); done = summary.json (written last) and the test pairs; a partial

@@ -40,7 +40,11 @@ def test_recipe_skips_what_exists_and_resumes_what_is_unfinished(tmp_path):
         pytest.skip("needs the project's .venv (the script's default PY)")
     rc, calls, out = _run(tmp_path)  # nothing there: synth, prepare, then stage 1 fresh (the stub trains
     assert rc == 3, out  # nothing, so the run is not done and the script stops asking for a rerun)
-    assert calls[0].startswith("data synth --out") and calls[1].startswith("data prepare --format 7scenes")
+    assert (
+        calls[0].startswith("data synth --out")
+        and "--clutter 0" in calls[0]
+        and calls[1].startswith("data prepare --format 7scenes")
+    )
     assert "--overwrite" in calls[1]
     assert calls[2].startswith("train --config configs/cpu-e16.yaml") and "--stage 1" in calls[2]
     assert len(calls) == 3

@@ -13,12 +13,12 @@ trap 'rm -rf "$OUT"' EXIT
 ARGS=(train --config "$ROOT/configs/cpu-e16-throughput.yaml" --bench "$BENCH" --stage 1
       --init "$ROOT/weights/stage1-cpu-e16.safetensors" --max-steps "$STEPS" --quiet)
 report() {  # $1 = label, $2 = run folder, $3 = pairs per step
-  "$PY" - "$1" "$2/train.jsonl" "$3" <<'PY'
-import json, sys
+  "$PY" - "$1" "$2/log.csv" "$3" <<'PY'
+import csv, sys
 import numpy as np
 label, path, world = sys.argv[1], sys.argv[2], int(sys.argv[3])
-rows = [json.loads(line) for line in open(path)][5:]  # the first steps warm up
-t = np.median([r["step_s"] + r["data_s"] for r in rows])
+rows = list(csv.DictReader(open(path)))[5:]  # the first steps warm up
+t = np.median([float(r["step_s"]) + float(r["data_s"]) for r in rows])
 print(f"{label:<28} median step {t:.3f} s ({len(rows)} steps)  {3600 / t:7.0f} steps/h  {3600 * world / t:7.0f} pairs/h")
 PY
 }

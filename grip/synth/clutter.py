@@ -32,6 +32,7 @@ from grip.synth.scene import (
     _rot2,
     _WallFrame,
     _walls,
+    lying_book,
 )
 
 LEVELS = (0, 1)  # 0: the base rooms of generator 1.0.0; 1: this module's clutter
@@ -454,16 +455,7 @@ def _more_on_support(b: _Builder, space: Space, support, count: int) -> None:
             else:
                 zz = z
                 while zz < z + h:
-                    t = r.uniform(0.015, 0.05)
-                    cover, pages = b.material("book", mode="fit"), b.material("object", scale=(0.2, 0.4))
-                    b.box(
-                        [c[0], c[1], zz + t / 2],
-                        [sx, sy, t / 2],
-                        oyaw + r.uniform(-0.25, 0.25),
-                        (pages, pages, pages, pages, cover, cover),
-                        "book",
-                    )
-                    zz += t
+                    zz += lying_book(b, c, sx, sy, zz, oyaw, 0.25)
             b.interest.append(np.array([c[0], c[1], z + h / 2]))
             space.sync()
             break

@@ -407,6 +407,25 @@ def _wall_decor(b: _Builder, w: _WallFrame, a: float, z: float, kind: str) -> No
 
 
 # ----------------------------------------------------------------------------- tabletop objects
+def lying_book(
+    b: _Builder, c: np.ndarray, sx: float, sy: float, z: float, yaw: float, jitter: float
+) -> float:
+    """One book lying flat on z at c (2,), half sizes sx, sy, turned up to ``jitter`` rad from ``yaw``;
+    returns its thickness (1.5-5 cm)."""
+    r = b.rng
+    t = r.uniform(0.015, 0.05)
+    cover = b.material("book", mode="fit")
+    pages = b.material("object", scale=(0.2, 0.4))
+    b.box(
+        [c[0], c[1], z + t / 2],
+        [sx, sy, t / 2],
+        yaw + r.uniform(-jitter, jitter),
+        (pages, pages, pages, pages, cover, cover),
+        "book",
+    )
+    return t
+
+
 def _tabletop(b: _Builder, support, count: int) -> None:
     center, hx, hy, yaw, z = support
     r = b.rng
@@ -454,17 +473,7 @@ def _tabletop(b: _Builder, support, count: int) -> None:
             n = 1 if kind == "book" else int(r.integers(2, 4))
             zz = z
             for _k in range(n):
-                t = r.uniform(0.015, 0.05)
-                cover = b.material("book", mode="fit")
-                pages = b.material("object", scale=(0.2, 0.4))
-                b.box(
-                    [c[0], c[1], zz + t / 2],
-                    [sx, sy, t / 2],
-                    oyaw + r.uniform(-0.2, 0.2),
-                    (pages, pages, pages, pages, cover, cover),
-                    "book",
-                )
-                zz += t
+                zz += lying_book(b, c, sx, sy, zz, oyaw, 0.2)
             b.interest.append(np.array([c[0], c[1], zz]))
 
 

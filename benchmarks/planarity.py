@@ -28,11 +28,9 @@ MAX_ANGLE = 30.0
 MIN_NEIGHBORS = 6
 
 
-def normals(points: np.ndarray, radius: float = RADIUS) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals (N,3) of points (N,3) from their neighbours within ``radius``, and (N,) bool: whether a
-    point had >= MIN_NEIGHBORS neighbours (itself included); the others get a zero normal."""
-    tree = cKDTree(points)
-    nbs = tree.query_ball_point(points, radius)
+def normals(points: np.ndarray, nbs: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N,3) of points (N,3) from their neighbour lists ``nbs`` (N lists of indices), and (N,)
+    bool: whether a point had >= MIN_NEIGHBORS neighbours (itself included); the others get a zero normal."""
     out = np.zeros((len(points), 3))
     ok = np.array([len(nb) >= MIN_NEIGHBORS for nb in nbs], dtype=bool)
     for i in np.flatnonzero(ok):
@@ -44,13 +42,13 @@ def nonplanar_mask(points: np.ndarray, radius: float = RADIUS, max_angle: float 
     """(N,) bool: the points (N,3) with a neighbour within ``radius`` whose normal is more than ``max_angle``
     degrees from their own (both normals from >= MIN_NEIGHBORS points; sparser points count as planar)."""
     points = np.asarray(points, dtype=np.float64)
-    n, ok = normals(points, radius)
+    nbs = cKDTree(points).query_ball_point(points, radius)
+    n, ok = normals(points, nbs)
     cos_max = np.cos(np.radians(max_angle))
     out = np.zeros(len(points), dtype=bool)
-    for i, nb in enumerate(cKDTree(points).query_ball_point(points, radius)):
-        if ok[i]:
-            nb = np.asarray(nb)[ok[nb]]
-            out[i] = bool(np.abs(n[nb] @ n[i]).min() < cos_max)
+    for i in np.flatnonzero(ok):
+        nb = np.asarray(nbs[i])[ok[nbs[i]]]
+        out[i] = bool(np.abs(n[nb] @ n[i]).min() < cos_max)
     return out
 
 

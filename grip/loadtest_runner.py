@@ -102,9 +102,8 @@ def synth_pairs(
     from grip import geometry
     from grip.synth.generate import build_scene, camera_matrix, render_sequence, sequence_poses
 
-    scene = build_scene(
-        seed, 0, clutter=0
-    )  # the payloads of the published load tests (generator 1.0.0 rooms)
+    # clutter 0: the generator-1.0.0 room of the published load tests' payloads
+    scene = build_scene(seed, 0, clutter=0)
     poses = sequence_poses(scene, seed, 0, 1, 4)  # T_world_from_camera (4, 4, 4)
     frames = list(render_sequence(scene, poses, size, np.random.default_rng(seed)))
     K = camera_matrix(size)

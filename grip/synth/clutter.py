@@ -295,7 +295,7 @@ def _wall_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: floa
         return
 
 
-def _open_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> bool:
+def _open_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> None:
     """A free-standing open shelf unit (sides, 3-5 boards, sometimes a back) against the wall, filled."""
     r = b.rng
     ha, d = r.uniform(0.3, 0.55), r.uniform(0.28, 0.4)
@@ -328,8 +328,7 @@ def _open_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: floa
                 _shelf_items(b, w, a - ha + side + 0.01, a + ha - side - 0.01, d, zt, gap - t - 0.03)
         w.footprint(a, d / 2 + 0.01, ha, d / 2, h)
         space.sync()
-        return True
-    return False
+        return
 
 
 # ----------------------------------------------------------------------------- floor objects
@@ -503,7 +502,6 @@ def add_clutter(b: _Builder, size: tuple[float, float, float], centre_box, seed:
             for _ in range(int(r.integers(0, 3))):
                 _panel(b, space, w, length, H)
         # floor objects: corners, along the walls, around the central group
-        kinds = ["cartons", "cartons", "plant", "plant", "stool", "chair", "bin"]
         for cx, cy in ((0, 0), (Lx, 0), (Lx, Ly), (0, Ly)):
             u = r.uniform()
             if u < 0.2:  # a pipe in the corner
@@ -518,7 +516,11 @@ def add_clutter(b: _Builder, size: tuple[float, float, float], centre_box, seed:
                 _floor_object(b, space, c, r.uniform(0, 2 * math.pi), ["cartons", "plant", "plant", "bin"])
         for w, length in walls:
             for _ in range(int(r.integers(3, 9))):
-                kind = ["chair"] if r.uniform() < 0.2 else kinds[:5] + kinds[6:]
+                kind = (
+                    ["chair"]
+                    if r.uniform() < 0.2
+                    else ["cartons", "cartons", "plant", "plant", "stool", "bin"]
+                )
                 for _try in range(6):
                     c = w.xy(r.uniform(0.3, length - 0.3), r.uniform(0.22, WALL_BAND - 0.2))
                     yaw = w.yaw + math.pi / 2 + r.uniform(-0.4, 0.4)  # chairs face into the room

@@ -177,7 +177,7 @@ def parity(
         K_c = coarse_intrinsics(sample.K_input, net.config.image.coarse_stride)
         T0 = torch.as_tensor(T, dtype=torch.float32)
         env = {**got, "nodes": feeds[f"points_{net.config.point.num_stages - 1}"], "K_c": K_c.numpy(),
-               "T_camera_from_cloud": T0.numpy()}  # fmt: skip
+               "T_camera_from_cloud": T0.numpy(), "points_0": feeds["points_0"]}  # fmt: skip
         env.update({k: v for k, v in feeds.items() if k.startswith("upsampling_")})
         outs = split.run({k: env[k] for k in split.input_names})
         with torch.no_grad():

@@ -5,7 +5,8 @@ it with grip.onnx_split.SplitSession (onnxruntime on both sides of the node, the
 Inputs: stage 1's outputs ``img_feats_c``, ``pcd_feats_c``, ``img_feats_f``, ``pcd_feats_f``, ``img_skip_i``,
 ``pcd_skip_l`` (export.stage1 with skips), ``nodes`` (N_c, 3) = the coarsest pyramid level,
 ``upsampling_l`` (N_l,) int64 for l < L - 1, ``K_c`` (3, 3) float32 coarse-grid intrinsics (DESIGN §3) and
-``T_camera_from_cloud`` (4, 4) float32 = T0. Outputs: ``refined_img_feats_c``, ``refined_pcd_feats_c``,
+``T_camera_from_cloud`` (4, 4) float32 = T0 and ``points_0`` (N_0, 3) the fine points (read only with
+``stage2.point_t0_features``; bundles exported before it lack the input). Outputs: ``refined_img_feats_c``, ``refined_pcd_feats_c``,
 ``refined_img_feats_f``, ``refined_pcd_feats_f`` (as stage 1's, refined) and ``alpha`` (H_c, W_c).
 Inputs the exported graph does not read (e.g. fine features with the hierarchical decoder) may be pruned
 by the exporter: the engine feeds what the session lists.
@@ -37,7 +38,7 @@ def input_names(num_img_skips: int, num_levels: int) -> list[str]:
         f"pcd_skip_{i}" for i in range(num_levels - 1)
     ]
     names += ["nodes"] + [f"upsampling_{i}" for i in range(num_levels - 1)] + ["K_c", "T_camera_from_cloud"]
-    return names
+    return names + ["points_0"]
 
 
 def dynamic_shapes(num_img_skips: int, num_levels: int) -> tuple[Any, ...]:
@@ -46,7 +47,7 @@ def dynamic_shapes(num_img_skips: int, num_levels: int) -> tuple[Any, ...]:
     last = num_levels - 1
     return (
         {}, {0: n[last]}, {}, {0: n[0]}, [{} for _ in range(num_img_skips)],
-        [{0: n[i]} for i in range(last)], {0: n[last]}, [{0: n[i]} for i in range(last)], {}, {},
+        [{0: n[i]} for i in range(last)], {0: n[last]}, [{0: n[i]} for i in range(last)], {}, {}, {0: n[0]},
     )  # fmt: skip
 
 

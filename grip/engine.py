@@ -176,6 +176,7 @@ class Registrar:
             raise GripInputError(str(self.bundle.path), "this bundle has no stage 2", field="stage")
         env = dict(stage1)
         env["nodes"] = prep.pyramid.points[-1]
+        env["points_0"] = prep.pyramid.points[0]  # per-point T0 features (stage2.point_t0_features)
         env["K_c"] = geometry.scale_intrinsics(prep.K_input, self.spec.coarse_stride).astype(np.float32)
         env["T_camera_from_cloud"] = np.asarray(T_init, np.float32)
         env.update({f"upsampling_{i}": u for i, u in enumerate(prep.pyramid.upsampling)})

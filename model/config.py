@@ -217,6 +217,10 @@ class Stage2Config:
     renderer: str = "splat"
     use_pait: bool = True
     hierarchical_decoder: bool = True
+    # per-point T0 features (ours; issue 16): every fine point samples the refined rendered map at its own T0
+    # projection (bilinear), added to its fine feature through a zero-initialised linear layer; off: the
+    # fine points see T0 only through their node (the KPConv decoder's nearest upsampling)
+    point_t0_features: bool = False
     # training: T0 is an input; "perturbed" = ground truth x a seeded random rigid motion, "cached" = the
     # frozen stage 1's pose per pair (cache built on the train split at the start, perturbed where it failed)
     t0_source: str = "perturbed"

@@ -15,7 +15,9 @@ Given the frozen stage 1's features and an initial pose ``T_camera_from_cloud`` 
 4. concatenates the PAIT outputs (through the fusion FFNs φ_I / φ_P) with the stage-1 coarse features:
    the image side per cell, the point side after bilinear sampling of the refined rendered map at each
    node's T0 projection; linear heads give the refined coarse features, an FPN decoder and a KPConv
-   decoder (fed with the frozen stage 1's skips) the refined fine features.
+   decoder (fed with the frozen stage 1's skips) the refined fine features;
+5. with ``stage2.point_t0_features`` (ours) every fine point also samples the refined rendered map at its
+   own T0 projection, added to its fine feature through a zero-initialised linear layer.
 
 ``Stage2Net.forward`` is tensor-in / tensor-out with static ranks (the ONNX export has exactly one
 ``grip::GaussianSplat`` node); ground truth never enters it, T0 is an input. Matching and PnP stay in
@@ -362,6 +364,11 @@ class Stage2Net(nn.Module):
         if sc.hierarchical_decoder:
             self.img_decoder = ImageDecoder(cat, ic.strides, ic.widths, ic.fine_stride, ic.fine_dim)
             self.pcd_decoder = PointDecoder(cat, pc.widths, pc.fine_dim)
+        self.pcd_fine_t0: nn.Linear | None = None
+        if sc.point_t0_features:
+            self.pcd_fine_t0 = nn.Linear(d, pc.fine_dim)
+            nn.init.zeros_(self.pcd_fine_t0.weight)  # starts as the model without it
+            nn.init.zeros_(self.pcd_fine_t0.bias)
 
     def refine(
         self,
@@ -375,19 +382,21 @@ class Stage2Net(nn.Module):
         upsampling: list[Tensor],
         K_c: Tensor,
         T_camera_from_cloud: Tensor,
+        points_f: Tensor,
     ) -> Stage2Output:
         """Stage-1 features + K̂ (3, 3) + T0 (4, 4) -> :class:`Stage2Output`. Shapes: img_feats_c (M, Ĉ),
         pcd_feats_c (N_c, Ĉ), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f) (used only without the
         hierarchical decoder), img_skips [(1, C_l, H_l, W_l)] for the image levels below the coarse one,
         pcd_skips [(N_l, C_l)] for the point levels below the coarse one, nodes (N_c, 3), upsampling as in
-        grip.pyramid."""
+        grip.pyramid, points_f (N_0, 3) the fine points (read with ``stage2.point_t0_features`` only)."""
         sc, h, w = self.stage2_config, self.height, self.width
         prims = self.heads(pcd_feats_c, nodes)
         rendered, alpha, visible = render_primitives(prims, K_c, T_camera_from_cloud, h, w, sc)
         ren_tokens = torch.cat([rendered.flatten(1).T, alpha.reshape(-1, 1)], dim=1)  # (M, C_Gs + 1)
         img_z, ren_z = self.pait(img_feats_c, ren_tokens)  # (M, d) each
+        ren_map = ren_z.T.reshape(-1, h, w)  # (d, H_c, W_c) the refined rendered map
         uv, z = project_points(nodes, K_c, T_camera_from_cloud, sc.near)
-        pcd_z = sample_map(ren_z.T.reshape(-1, h, w), uv, z > sc.near)  # (N_c, d)
+        pcd_z = sample_map(ren_map, uv, z > sc.near)  # (N_c, d)
         img_cat = torch.cat([img_feats_c, self.img_fuse(img_z)], dim=1)  # (M, Ĉ + fusion_dim)
         pcd_cat = torch.cat([pcd_feats_c, self.pcd_fuse(pcd_z)], dim=1)  # (N_c, Ĉ + fusion_dim)
         img_c = self.unit(self.img_coarse(img_cat))
@@ -396,9 +405,14 @@ class Stage2Net(nn.Module):
             img_map = img_cat.T.reshape(1, -1, h, w)
             img_f = self.img_decoder.decode([*img_skips, img_map])  # (1, C_f, H_f, W_f)
             img_f = self.unit(img_f.flatten(2).squeeze(0).T)
-            pcd_f = self.unit(self.pcd_decoder.decode([*pcd_skips, pcd_cat], upsampling))
+            pcd_f = self.pcd_decoder.decode([*pcd_skips, pcd_cat], upsampling)
         else:
             img_f, pcd_f = img_feats_f, pcd_feats_f
+        if self.pcd_fine_t0 is not None:
+            uv_f, z_f = project_points(points_f, K_c, T_camera_from_cloud, sc.near)
+            pcd_f = pcd_f + self.pcd_fine_t0(sample_map(ren_map, uv_f, z_f > sc.near))  # (N_0, C_f)
+        if self.pcd_decoder is not None or self.pcd_fine_t0 is not None:
+            pcd_f = self.unit(pcd_f)
         return Stage2Output(img_c, pcd_c, img_f, pcd_f, rendered, alpha, visible, prims)
 
     def refine_features(
@@ -419,12 +433,13 @@ class Stage2Net(nn.Module):
         upsampling: list[Tensor],
         K_c: Tensor,
         T_camera_from_cloud: Tensor,
+        points_f: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Tensor-in / tensor-out :meth:`refine` -> (img_feats_c, pcd_feats_c, img_feats_f, pcd_feats_f,
         alpha (H_c, W_c))."""
         o = self.refine(
             img_feats_c, pcd_feats_c, img_feats_f, pcd_feats_f, img_skips, pcd_skips, nodes, upsampling,
-            K_c, T_camera_from_cloud,
+            K_c, T_camera_from_cloud, points_f,
         )  # fmt: skip
         return o.img_feats_c, o.pcd_feats_c, o.img_feats_f, o.pcd_feats_f, o.alpha
 
@@ -435,7 +450,7 @@ def stage2_inputs(
     """The positional arguments of :meth:`Stage2Net.forward` from stage 1's features."""
     return (
         f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f, list(f.img_skips[:-1]),
-        list(f.pcd_skips[:-1]), points[-1], list(upsampling), K_c, T,
+        list(f.pcd_skips[:-1]), points[-1], list(upsampling), K_c, T, points[0],
     )  # fmt: skip
 
 

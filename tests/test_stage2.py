@@ -231,6 +231,46 @@ def test_stage2_shapes_and_initialisation(cfg, sample):
     assert [layer.shift for layer in net.stage2.pait.img_layers] == [0, cfg.stage2.window // 2]
 
 
+def test_point_t0_features_start_as_the_node_model_and_give_each_point_its_own_projection(cfg, sample):
+    """stage2.point_t0_features: zero-initialised, so a fresh model equals the one without it; once its layer is
+    non-zero, the fine points of one node get different features (each samples the rendered map at its own T0
+    projection), and the term follows T0."""
+    plain, per_point = _net(cfg).eval(), _net(_with_stage2(cfg, point_t0_features=True)).eval()
+    extra = set(per_point.state_dict()) - set(plain.state_dict())
+    assert extra == {"stage2.pcd_fine_t0.weight", "stage2.pcd_fine_t0.bias"}
+    per_point.load_state_dict(plain.state_dict(), strict=False)
+    inputs = torch_inputs(sample)
+    f = plain.stage1_features(inputs)
+    K_c = coarse_intrinsics(sample.K_input, cfg.image.coarse_stride)
+    T0 = _perturbed_T0(sample, cfg)
+
+    def fine(net, T):
+        with torch.no_grad():
+            return net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T).pcd_feats_f
+
+    torch.testing.assert_close(fine(per_point, T0), fine(plain, T0))  # zero-initialised: the same model
+    torch.manual_seed(1)
+    torch.nn.init.normal_(per_point.stage2.pcd_fine_t0.weight, std=0.5)
+    got, base = fine(per_point, T0), fine(plain, T0)
+    assert torch.isfinite(got).all() and not torch.allclose(got, base, atol=1e-3)
+    np.testing.assert_allclose(got.norm(dim=1).numpy(), 1.0, atol=1e-5)
+    # each fine point samples the map at its own projection: move one point's input coordinates only (the
+    # pyramid stays) and only its row changes (the others by the centring's 1/N share at most)
+    args = list(stage2_inputs(f, inputs[1], inputs[4], K_c, T0))
+    i = int(np.argmax(sample.pyramid.points[0][:, 2]))
+    shifted = args[-1].clone()
+    shifted[i] += torch.tensor([0.3, 0.2, 0.0])
+
+    def refine(net, points_f):
+        with torch.no_grad():
+            return net.stage2.refine(*args[:-1], points_f).pcd_feats_f
+
+    torch.testing.assert_close(refine(plain, shifted), base, rtol=0, atol=0)  # the node model never reads them
+    delta = (refine(per_point, shifted) - got).norm(dim=1)
+    others = np.delete(delta.numpy(), i)
+    assert float(delta[i]) > 1e-2 and float(others.max()) < 0.1 * float(delta[i])
+
+
 def sample_nodes(sample):
     return torch.from_numpy(sample.pyramid.points[-1])
 
@@ -465,19 +505,25 @@ def _input_names(args):
     names = ["img_feats_c", "pcd_feats_c", "img_feats_f", "pcd_feats_f"]
     names += [f"img_skip{i}" for i in range(len(args[4]))] + [f"pcd_skip{i}" for i in range(len(args[5]))]
     names += ["nodes"] + [f"upsampling{i}" for i in range(len(args[7]))] + ["K_c", "T_camera_from_cloud"]
-    return names
+    return names + ["points_0"]
 
 
-def test_export_stage2_onnx_and_split_session_matches_torch(cfg, sample, tmp_path):
+@pytest.mark.parametrize("point_t0", [False, True])
+def test_export_stage2_onnx_and_split_session_matches_torch(cfg, sample, tmp_path, point_t0):
     """The dynamo exporter (dynamic point counts) gives exactly one grip::GaussianSplat node; SplitSession
-    (onnxruntime + the NumPy kernel) matches torch on another cloud."""
+    (onnxruntime + the NumPy kernel) matches torch on another cloud, with and without per-point T0 features
+    (which read the fine points, ``points_0``)."""
     pytest.importorskip("onnxscript")
     import onnx
 
     from export.splat_op import export_with_splat
     from grip.onnx_split import SplitSession
 
+    cfg = _with_stage2(cfg, point_t0_features=point_t0)
     net = _net(cfg).eval()
+    if point_t0:
+        torch.manual_seed(1)
+        torch.nn.init.normal_(net.stage2.pcd_fine_t0.weight, std=0.5)  # not the zero start
 
     def args_of(s):
         inputs = torch_inputs(s)
@@ -489,7 +535,7 @@ def test_export_stage2_onnx_and_split_session_matches_torch(cfg, sample, tmp_pat
     L = cfg.point.num_stages
     n = [torch.export.Dim(f"n{i}", min=4) for i in range(L)]
     dyn = ({}, {0: n[-1]}, {}, {0: n[0]}, [{} for _ in args[4]], [{0: n[i]} for i in range(L - 1)],
-           {0: n[-1]}, [{0: n[i]} for i in range(L - 1)], {}, {})  # fmt: skip
+           {0: n[-1]}, [{0: n[i]} for i in range(L - 1)], {}, {}, {0: n[0]})  # fmt: skip
     names = _input_names(args)
     path = tmp_path / "stage2.onnx"
     model = export_with_splat(net.stage2, args, path, dynamic_shapes=dyn, input_names=names)

@@ -5,11 +5,13 @@ Stage 1: Adam on ``--pairs`` train pairs (augmented as in training; the config's
 pretrained encoder apply), then PIR (the peers' definition, and ours: overlap > 0) / IR on the same pairs
 without augmentation, and the fine level alone (tools.match_check.fine_stats: fine IR on the ground-truth
 patch pairs beside its chance level). Stage 2: stage 1 frozen from ``--stage1``, T0 = the ground truth,
-``--pairs`` val pairs; IR / RR of stage 2 on the same pairs.
+``--pairs`` val pairs; IR / RR of stage 2 on the same pairs. With ``--t0-noise DEG,CM`` stage 2 trains from
+the ground truth x a random motion of up to DEG degrees / CM cm (drawn per step) and is evaluated from the
+ground truth moved by exactly DEG / CM (seeded per pair), with the RR of those T0 beside it.
 
     python benchmarks/fit_check.py --stage 1 --config configs/cpu-small.yaml --bench data/synth-s2 --steps 120
     python benchmarks/fit_check.py --stage 2 --config configs/cpu-small.yaml --bench data/synth-s2 \
-        --stage1 runs/s1c-step400/last.safetensors --steps 180 --lr 1e-3
+        --stage1 runs/s1c-step400/last.safetensors --steps 180 --lr 1e-3 [--t0-noise 5,10]
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--every", type=int, default=60)
     p.add_argument("--seed", type=int, default=0, help="torch seed (initialisation)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--t0-noise", default=None, metavar="DEG,CM", help="stage 2: T0 = the ground truth moved")
     p.add_argument("--save", help="write the fitted network here (.safetensors + card) for diagnostics")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -72,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         net = GripNet(cfg, s1)
         wrapper, params, split = Stage2Training(net), net.stage2.parameters(), "val"
     opt = torch.optim.Adam(params, lr=args.lr)
+    noise = None if args.t0_noise is None else tuple(float(x) for x in args.t0_noise.split(","))
+    if noise is not None and args.stage == 1:
+        p.error("--t0-noise is for --stage 2")
     eval_set = PairDataset(args.bench, split, cfg, train=False)
     idx = [int(i) for i in np.linspace(0, len(eval_set) - 1, args.pairs).astype(int)]
     evals = []
@@ -104,10 +110,18 @@ def main(argv: list[str] | None = None) -> int:
                      f"{100 * np.nanmean([f['fine_ir'] for f in fine]):.1f} % "
                      f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip
         else:
-            from model.inference_stage2 import evaluate_sample_stage2
+            from grip import metrics
+            from model.inference_stage2 import evaluate_sample_stage2, perturbed_sample_pose
 
-            res = [evaluate_sample_stage2(net, s, cfg, initial_pose=s.T_camera_from_cloud)[0] for s in evals]
-            extra = "T0 = ground truth"
+            res, t0_reg = [], 0
+            for k, s in enumerate(evals):
+                T0 = s.T_camera_from_cloud
+                if noise is not None:
+                    T0 = perturbed_sample_pose(s, np.random.default_rng([7, k]), noise[0], noise[1] / 100, exact=True)
+                    t0_reg += metrics.registration_rmse(s.eval_points, s.T_camera_from_cloud, T0) < metrics.RR_THRESHOLD
+                res.append(evaluate_sample_stage2(net, s, cfg, initial_pose=T0)[0])
+            extra = ("T0 = ground truth" if noise is None
+                     else f"T0 = ground truth moved by {args.t0_noise} (registered: {t0_reg} of {len(evals)}),")  # fmt: skip
         ir = 100 * np.mean([r.inlier_ratio for r in res])
         reg_n = sum(bool(r.registered()) for r in res)
         detail = ", ".join(f"{r.num_correspondences} / {r.rmse:.2f} m" for r in res)
@@ -124,7 +138,12 @@ def main(argv: list[str] | None = None) -> int:
         else:
             s = evals[step % len(evals)]
             K_c = coarse_intrinsics(s.K_input, cfg.image.coarse_stride)
-            T0 = torch.tensor(s.T_camera_from_cloud, dtype=torch.float32)
+            T0 = s.T_camera_from_cloud
+            if noise is not None:
+                from model.inference_stage2 import perturbed_sample_pose
+
+                T0 = perturbed_sample_pose(s, np.random.default_rng([args.seed, step]), noise[0], noise[1] / 100)
+            T0 = torch.tensor(T0, dtype=torch.float32)
             out = wrapper(torch_inputs(s), K_c, T0, target_tensors(s))
         opt.zero_grad()
         out["loss"].backward()

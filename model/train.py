@@ -295,12 +295,16 @@ def restore_state(last: Path, net: nn.Module, optimizer: torch.optim.Optimizer) 
 
 
 def load_val_set(bench: str | Path, cfg: ModelConfig) -> PairDataset | None:
-    """The val split (evaluation samples), or None (logged) when the benchmark has none."""
+    """The val split (evaluation samples), or None (logged) when the benchmark has none or it is empty."""
     try:
-        return PairDataset(bench, "val", cfg, train=False)
+        val_set = PairDataset(bench, "val", cfg, train=False)
     except GripInputError:
         _log("no val split: validation skipped")
         return None
+    if len(val_set) == 0:
+        _log("the val split has no pairs: validation skipped")
+        return None
+    return val_set
 
 
 def write_run_config(out: Path, cfg: ModelConfig) -> None:

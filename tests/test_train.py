@@ -234,3 +234,15 @@ def test_lr_schedules():
     assert lr_at(cos, 76, 5, 110) > 2.5e-5
     with pytest.raises(GripInputError, match="schedule"):
         TrainConfig(schedule="linear")
+
+
+def test_an_empty_val_split_skips_validation_instead_of_failing_after_training(cfg, tmp_path):
+    """A benchmark whose val split lists no pairs trains without validation (it used to fail at the first
+    validation, after the training steps, with "no pairs to aggregate")."""
+    from model.train import load_val_set
+    from tools.toydata import write_toy_bench
+
+    bench = write_toy_bench(tmp_path / "bench", {"train": 1, "val": 0}, 64, 80)
+    assert load_val_set(bench, cfg) is None
+    full = write_toy_bench(tmp_path / "full", {"train": 1, "val": 1}, 64, 80)
+    assert len(load_val_set(full, cfg)) == 1

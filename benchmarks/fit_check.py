@@ -117,11 +117,17 @@ def main(argv: list[str] | None = None) -> int:
             for k, s in enumerate(evals):
                 T0 = s.T_camera_from_cloud
                 if noise is not None:
-                    T0 = perturbed_sample_pose(s, np.random.default_rng([7, k]), noise[0], noise[1] / 100, exact=True)
-                    t0_reg += metrics.registration_rmse(s.eval_points, s.T_camera_from_cloud, T0) < metrics.RR_THRESHOLD
+                    T0 = perturbed_sample_pose(
+                        s, np.random.default_rng([7, k]), noise[0], noise[1] / 100, exact=True
+                    )
+                    t0_reg += (
+                        metrics.registration_rmse(s.eval_points, s.T_camera_from_cloud, T0)
+                        < metrics.RR_THRESHOLD
+                    )
                 res.append(evaluate_sample_stage2(net, s, cfg, initial_pose=T0)[0])
-            extra = ("T0 = ground truth" if noise is None
-                     else f"T0 = ground truth moved by {args.t0_noise} (registered: {t0_reg} of {len(evals)}),")  # fmt: skip
+            extra = "T0 = ground truth"
+            if noise is not None:
+                extra = f"T0 = ground truth moved by {args.t0_noise} (registered: {t0_reg} of {len(evals)}),"
         ir = 100 * np.mean([r.inlier_ratio for r in res])
         reg_n = sum(bool(r.registered()) for r in res)
         detail = ", ".join(f"{r.num_correspondences} / {r.rmse:.2f} m" for r in res)
@@ -142,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
             if noise is not None:
                 from model.inference_stage2 import perturbed_sample_pose
 
-                T0 = perturbed_sample_pose(s, np.random.default_rng([args.seed, step]), noise[0], noise[1] / 100)
+                T0 = perturbed_sample_pose(
+                    s, np.random.default_rng([args.seed, step]), noise[0], noise[1] / 100
+                )
             T0 = torch.tensor(T0, dtype=torch.float32)
             out = wrapper(torch_inputs(s), K_c, T0, target_tensors(s))
         opt.zero_grad()

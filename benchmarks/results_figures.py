@@ -2,7 +2,7 @@
 
     # RR (RMSE < t cm, t = 2..10) of every curve in the eval JSONs of `grip eval --json`: a stage-2 eval gives
     # two curves, GRIP's ("rr_curve") and its T0's ("T0.rr_curve", stage 1's pose when T0 came from stage 1)
-    python benchmarks/results_figures.py curve --eval "GRIP=runs/grip-test.json" --png docs/images/rr_curve.png
+    python benchmarks/results_figures.py curve --eval "GRIP=runs/grip-test.json" --png docs/images/rr.png
 
     # matches of a few pairs drawn on the image, stage 1 beside GRIP (a stage-2 checkpoint) or stage 1 alone
     python benchmarks/results_figures.py matches --checkpoint CKPT --bench data/synth-c1 --split test \
@@ -124,24 +124,32 @@ def run_matches(args: argparse.Namespace) -> None:
             reg = register_sample_stage2(net, s, cfg, initial_pose=T_init)
             with torch.no_grad():
                 f = net.stage1.features(*torch_inputs(s))
-            first = match_and_solve(tensors_numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f), s,
-                                    cfg)  # fmt: skip
-            panels = [("stage 1", first), ("GRIP" if T_init is None else f"GRIP from T0 {args.initial_pose_noise}",
-                                           reg.final)]  # fmt: skip
+            feats1 = tensors_numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f)
+            grip_name = "GRIP" if T_init is None else f"GRIP from T0 {args.initial_pose_noise}"
+            panels = [("stage 1", match_and_solve(feats1, s, cfg)), (grip_name, reg.final)]
         else:
             with torch.no_grad():
                 feats = tensors_numpy(*net(*torch_inputs(s)))
             panels = [("stage 1", match_and_solve(feats, s, cfg))]
         for col, (name, r) in enumerate(panels):
             inl = metrics.inlier_mask(r.pixels, r.points, s.depth, s.K, s.T_camera_from_cloud)
-            rmse = (float("inf") if r.T_camera_from_cloud is None
-                    else metrics.registration_rmse(s.eval_points, s.T_camera_from_cloud, r.T_camera_from_cloud))  # fmt: skip
+            T = r.T_camera_from_cloud
+            rmse = (
+                float("inf")
+                if T is None
+                else metrics.registration_rmse(s.eval_points, s.T_camera_from_cloud, T)
+            )
             ax = axes[row, col]
-            ax.imshow(draw_matches(rgb, r.pixels, r.points, r.scores, inl, s.K, s.T_camera_from_cloud, args.draw))
+            ax.imshow(
+                draw_matches(rgb, r.pixels, r.points, r.scores, inl, s.K, s.T_camera_from_cloud, args.draw)
+            )
             ax.set_title(f"{s.scene} #{int(i)}  " + panel_title(name, inl, rmse), fontsize=8)
             ax.axis("off")
-    fig.suptitle(f"{Path(str(args.checkpoint)).name} on {Path(args.bench).name}/{args.split}: segment = pixel to "
-                 "the ground-truth projection of its point, green = inlier (5 cm)", fontsize=9)  # fmt: skip
+    name = f"{Path(str(args.checkpoint)).name} on {Path(args.bench).name}/{args.split}"
+    fig.suptitle(
+        f"{name}: segment = pixel to the ground-truth projection of its point, green = inlier (5 cm)",
+        fontsize=9,
+    )
     fig.tight_layout()
     args.png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.png, dpi=100)
@@ -161,8 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--split", default="test")
     m.add_argument("--pairs", type=int, default=3)
     m.add_argument("--draw", type=int, default=250, help="segments drawn per panel (the best-scored)")
-    m.add_argument("--initial-pose-noise", default=None, metavar="DEG,CM",
-                   help="stage 2 from the ground truth moved by exactly DEG degrees / CM cm (default: stage 1's T0)")
+    m.add_argument(
+        "--initial-pose-noise",
+        default=None,
+        metavar="DEG,CM",
+        help="stage 2 from the ground truth moved by exactly DEG degrees / CM cm (default: stage 1's T0)",
+    )
     m.add_argument("--threads", type=int, default=1)
     m.add_argument("--png", type=Path, required=True)
     args = p.parse_args(argv)

@@ -15,7 +15,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def figures():
-    spec = importlib.util.spec_from_file_location("results_figures", ROOT / "benchmarks" / "results_figures.py")
+    spec = importlib.util.spec_from_file_location(
+        "results_figures", ROOT / "benchmarks" / "results_figures.py"
+    )
     module = importlib.util.module_from_spec(spec)
     sys.modules["results_figures"] = module
     spec.loader.exec_module(module)
@@ -47,8 +49,12 @@ def test_draw_matches_colours_inliers_green_and_outliers_red(figures):
     mid = out[34 - 1 : 34 + 2, 25 - 1 : 25 + 2].reshape(-1, 3)  # on the segment to its projection (42, 29)
     assert (mid[:, 0] > 150).any()
     assert np.array_equal(out[5, 60], (0.6 * rgb[5, 60]).astype(np.uint8))  # the rest is the dimmed image
-    only_best = figures.draw_matches(rgb, pixels, points, np.array([1.0, 0.5]), np.array([True, False]), K, T, 1)
-    assert np.array_equal(only_best[40, 10], (0.6 * rgb[40, 10]).astype(np.uint8))  # the lower score not drawn
+    only_best = figures.draw_matches(
+        rgb, pixels, points, np.array([1.0, 0.5]), np.array([True, False]), K, T, 1
+    )
+    assert np.array_equal(
+        only_best[40, 10], (0.6 * rgb[40, 10]).astype(np.uint8)
+    )  # the lower score not drawn
 
 
 def test_curve_png_is_written(figures, tmp_path):

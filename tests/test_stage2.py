@@ -232,9 +232,9 @@ def test_stage2_shapes_and_initialisation(cfg, sample):
 
 
 def test_point_t0_features_start_as_the_node_model_and_give_each_point_its_own_projection(cfg, sample):
-    """stage2.point_t0_features: zero-initialised, so a fresh model equals the one without it; once its layer is
-    non-zero, the fine points of one node get different features (each samples the rendered map at its own T0
-    projection), and the term follows T0."""
+    """stage2.point_t0_features: zero-initialised, so a fresh model equals the one without it; once its layer
+    is non-zero, a fine point's feature follows its own T0 projection (the node model never reads the fine
+    points)."""
     plain, per_point = _net(cfg).eval(), _net(_with_stage2(cfg, point_t0_features=True)).eval()
     extra = set(per_point.state_dict()) - set(plain.state_dict())
     assert extra == {"stage2.pcd_fine_t0.weight", "stage2.pcd_fine_t0.bias"}
@@ -265,7 +265,9 @@ def test_point_t0_features_start_as_the_node_model_and_give_each_point_its_own_p
         with torch.no_grad():
             return net.stage2.refine(*args[:-1], points_f).pcd_feats_f
 
-    torch.testing.assert_close(refine(plain, shifted), base, rtol=0, atol=0)  # the node model never reads them
+    torch.testing.assert_close(
+        refine(plain, shifted), base, rtol=0, atol=0
+    )  # the node model never reads them
     delta = (refine(per_point, shifted) - got).norm(dim=1)
     others = np.delete(delta.numpy(), i)
     assert float(delta[i]) > 1e-2 and float(others.max()) < 0.1 * float(delta[i])

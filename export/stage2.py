@@ -7,9 +7,9 @@ Inputs: stage 1's outputs ``img_feats_c``, ``pcd_feats_c``, ``img_feats_f``, ``p
 ``upsampling_l`` (N_l,) int64 for l < L - 1, ``K_c`` (3, 3) float32 coarse-grid intrinsics (DESIGN §3) and
 ``T_camera_from_cloud`` (4, 4) float32 = T0 and ``points_0`` (N_0, 3) the fine points (read only with
 ``stage2.point_t0_features``; bundles exported before it lack the input). Outputs: ``refined_img_feats_c``,
-``refined_pcd_feats_c``, ``refined_img_feats_f``, ``refined_pcd_feats_f`` (as stage 1's, refined) and ``alpha``
-(H_c, W_c). Inputs the exported graph does not read (e.g. fine features with the hierarchical decoder) may stay
-in the graph or be pruned by the exporter: the engine feeds what the session lists.
+``refined_pcd_feats_c``, ``refined_img_feats_f``, ``refined_pcd_feats_f`` (as stage 1's, refined) and
+``alpha`` (H_c, W_c). Inputs the exported graph does not read (e.g. fine features with the hierarchical
+decoder) may stay in the graph or be pruned by the exporter: the engine feeds what the session lists.
 """
 
 from __future__ import annotations

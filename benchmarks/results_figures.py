@@ -6,7 +6,7 @@
 
     # matches of a few pairs drawn on the image, stage 1 beside GRIP (a stage-2 checkpoint) or stage 1 alone
     python benchmarks/results_figures.py matches --checkpoint CKPT --bench data/synth-c1 --split test \
-        --pairs 3 [--initial-pose-noise DEG,CM] --png docs/images/matches.png
+        --pairs 3 [--initial-pose-noise DEG,CM] [--prior-window C,F] --png docs/images/matches.png
 
 In the match figure every correspondence is a segment from its pixel to where the ground truth projects its
 3D point: green when it is an inlier (PROTOCOL §3: back-projected pixel within 5 cm of the point), red
@@ -17,6 +17,7 @@ otherwise, so the length of a red segment is its error in the image. At most ``-
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -30,8 +31,11 @@ def curves_of(name: str, result: dict[str, Any]) -> list[tuple[str, dict[str, fl
     t0 = result.get("T0")
     if t0 and t0.get("rr_curve"):
         source = result.get("config", {}).get("initial_pose")
-        label = "stage 1 (T0)" if source in (None, "stage1") else "T0"
-        out.append((f"{name}: {label}", t0["rr_curve"]))
+        if isinstance(source, dict):  # --initial-pose-noise: the same T0 for every model
+            label = f"T0 = ground truth + {source['rotation_deg']:g}° / {source['translation_cm']:g} cm"
+        else:
+            label = f"{name}: stage 1, its T0"
+        out.append((label, t0["rr_curve"]))
     return out
 
 
@@ -41,7 +45,7 @@ def plot_curves(curves: list[tuple[str, dict[str, float]]], title: str, png: Pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7, 4.2))
     for i, (label, curve) in enumerate(curves):
         t = sorted(curve, key=float)
         ax.plot([float(k) for k in t], [curve[k] for k in t], "o-" if i % 2 == 0 else "s--", label=label)
@@ -107,6 +111,9 @@ def run_matches(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     net, cfg, _ = load_any_checkpoint(args.checkpoint)
     net.eval()
+    if args.prior_window:
+        c, f = (float(x) for x in args.prior_window.split(","))
+        cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, prior_radius_c=c, prior_radius_f=f))
     ds = PairDataset(args.bench, args.split, cfg, train=False)
     picks = np.linspace(0, len(ds) - 1, args.pairs).round().astype(int)
     stage2 = isinstance(net, GripNet)
@@ -175,14 +182,23 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DEG,CM",
         help="stage 2 from the ground truth moved by exactly DEG degrees / CM cm (default: stage 1's T0)",
     )
+    m.add_argument(
+        "--prior-window",
+        default=None,
+        metavar="C,F",
+        help="stage 2's T0 window (px at 640, as grip eval --prior-window)",
+    )
     m.add_argument("--threads", type=int, default=1)
     m.add_argument("--png", type=Path, required=True)
     args = p.parse_args(argv)
     if args.command == "curve":
-        curves = []
+        curves: list[tuple[str, dict[str, float]]] = []
         for item in args.eval:
             name, _, path = item.partition("=")
-            curves += curves_of(name, json.loads(Path(path).read_text()))
+            for label, curve in curves_of(name, json.loads(Path(path).read_text())):
+                if (label, curve) in curves:
+                    continue  # the same T0 under another model: drawn once
+                curves.append((label, curve))
         plot_curves(curves, args.title, args.png)
         for label, curve in curves:
             print(f"{label}: " + "  ".join(f"{k}:{v:.1f}" for k, v in curve.items()))

@@ -28,9 +28,9 @@ def test_curves_of_a_stage2_eval_give_grip_and_its_t0(figures):
     grip = {"2": 10.0, "10": 60.0}
     t0 = {"2": 0.0, "10": 40.0}
     stage2 = {"rr_curve": grip, "T0": {"rr_curve": t0}, "config": {"initial_pose": "stage1"}}
-    assert figures.curves_of("GRIP", stage2) == [("GRIP", grip), ("GRIP: stage 1 (T0)", t0)]
-    noisy = {**stage2, "config": {"initial_pose": {"max_rotation_deg": 5}}}
-    assert figures.curves_of("GRIP", noisy)[1][0] == "GRIP: T0"
+    assert figures.curves_of("GRIP", stage2) == [("GRIP", grip), ("GRIP: stage 1, its T0", t0)]
+    noisy = {**stage2, "config": {"initial_pose": {"rotation_deg": 2.0, "translation_cm": 5.0}}}
+    assert figures.curves_of("GRIP", noisy)[1][0] == "T0 = ground truth + 2° / 5 cm"
     assert figures.curves_of("stage 1", {"rr_curve": t0}) == [("stage 1", t0)]
 
 

@@ -6,7 +6,7 @@
 
     # matches of a few pairs drawn on the image, stage 1 beside GRIP (a stage-2 checkpoint) or stage 1 alone
     python benchmarks/results_figures.py matches --checkpoint CKPT --bench data/synth-c1 --split test \
-        --pairs 3 [--initial-pose-noise DEG,CM] [--prior-window C,F] --png docs/images/matches.png
+        --pairs 3 [--initial-pose-noise DEG,CM] [--prior-window C,F] --out docs/images/matches.jpg
 
 In the match figure every correspondence is a segment from its pixel to where the ground truth projects its
 3D point: green when it is an inlier (PROTOCOL §3: back-projected pixel within 5 cm of the point), red
@@ -158,9 +158,10 @@ def run_matches(args: argparse.Namespace) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    args.png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.png, dpi=100)
-    print(f"wrote {args.png}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    jpeg = args.out.suffix.lower() in (".jpg", ".jpeg")  # photographs: a JPEG is a tenth of the PNG
+    fig.savefig(args.out, dpi=100, **({"pil_kwargs": {"quality": 85}} if jpeg else {}))
+    print(f"wrote {args.out}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         help="stage 2's T0 window (px at 640, as grip eval --prior-window)",
     )
     m.add_argument("--threads", type=int, default=1)
-    m.add_argument("--png", type=Path, required=True)
+    m.add_argument("--out", type=Path, required=True, help=".png, or .jpg (smaller for photographs)")
     args = p.parse_args(argv)
     if args.command == "curve":
         curves: list[tuple[str, dict[str, float]]] = []

@@ -152,7 +152,9 @@ def run_matches(args: argparse.Namespace) -> None:
             )
             ax.set_title(f"{s.scene} #{int(i)}  " + panel_title(name, inl, rmse), fontsize=8)
             ax.axis("off")
-    name = f"{Path(str(args.checkpoint)).name} on {Path(args.bench).name}/{args.split}"
+    ckpt = Path(str(args.checkpoint))
+    ckpt_name = f"{ckpt.parent.name}/{ckpt.name}" if ckpt.stem in ("best", "last") else ckpt.name
+    name = f"{ckpt_name} on {Path(args.bench).name}/{args.split}"
     fig.suptitle(
         f"{name}: segment = pixel to the ground-truth projection of its point, green = inlier (5 cm)",
         fontsize=9,

@@ -67,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             g["lr"] = args.lr * g.get("lr_scale", 1.0)
         wrapper, split = Stage1Training(net), "train"
     else:
+        from model.inference_stage2 import perturbed_sample_pose
         from model.stage2 import GripNet, coarse_intrinsics
         from model.train_stage2 import Stage2Training, stage2_config
 
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"(chance {100 * np.nanmean([f['chance'] for f in fine]):.1f} %)")  # fmt: skip
         else:
             from grip import metrics
-            from model.inference_stage2 import evaluate_sample_stage2, perturbed_sample_pose
+            from model.inference_stage2 import evaluate_sample_stage2
 
             res, t0_reg = [], 0
             for k, s in enumerate(evals):
@@ -146,8 +147,6 @@ def main(argv: list[str] | None = None) -> int:
             K_c = coarse_intrinsics(s.K_input, cfg.image.coarse_stride)
             T0 = s.T_camera_from_cloud
             if noise is not None:
-                from model.inference_stage2 import perturbed_sample_pose
-
                 T0 = perturbed_sample_pose(
                     s, np.random.default_rng([args.seed, step]), noise[0], noise[1] / 100
                 )

@@ -265,9 +265,8 @@ def test_point_t0_features_start_as_the_node_model_and_give_each_point_its_own_p
         with torch.no_grad():
             return net.stage2.refine(*args[:-1], points_f).pcd_feats_f
 
-    torch.testing.assert_close(
-        refine(plain, shifted), base, rtol=0, atol=0
-    )  # the node model never reads them
+    # the node model never reads them
+    torch.testing.assert_close(refine(plain, shifted), base, rtol=0, atol=0)
     delta = (refine(per_point, shifted) - got).norm(dim=1)
     others = np.delete(delta.numpy(), i)
     assert float(delta[i]) > 1e-2 and float(others.max()) < 0.1 * float(delta[i])

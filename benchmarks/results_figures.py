@@ -122,6 +122,9 @@ def run_matches(args: argparse.Namespace) -> None:
     for row, i in enumerate(picks):
         s = ds[int(i)]
         rgb = ds.pairs[int(i)].read_image()
+        with torch.no_grad():
+            feats = tensors_numpy(*(net.stage1 if stage2 else net)(*torch_inputs(s)))
+        panels = [("stage 1", match_and_solve(feats, s, cfg))]
         if stage2:
             T_init = None
             if args.initial_pose_noise:
@@ -129,15 +132,8 @@ def run_matches(args: argparse.Namespace) -> None:
                 rng = np.random.default_rng([0, int(i)])
                 T_init = perturbed_sample_pose(s, rng, deg, cm / 100.0, exact=True)
             reg = register_sample_stage2(net, s, cfg, initial_pose=T_init)
-            with torch.no_grad():
-                f = net.stage1.features(*torch_inputs(s))
-            feats1 = tensors_numpy(f.img_feats_c, f.pcd_feats_c, f.img_feats_f, f.pcd_feats_f)
             grip_name = "GRIP" if T_init is None else f"GRIP from T0 {args.initial_pose_noise}"
-            panels = [("stage 1", match_and_solve(feats1, s, cfg)), (grip_name, reg.final)]
-        else:
-            with torch.no_grad():
-                feats = tensors_numpy(*net(*torch_inputs(s)))
-            panels = [("stage 1", match_and_solve(feats, s, cfg))]
+            panels.append((grip_name, reg.final))
         for col, (name, r) in enumerate(panels):
             inl = metrics.inlier_mask(r.pixels, r.points, s.depth, s.K, s.T_camera_from_cloud)
             T = r.T_camera_from_cloud

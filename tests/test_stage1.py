@@ -371,3 +371,23 @@ def test_global_fine_targets_pair_every_sample(cfg, sample):
     assert t["glob_pos"].shape == t["glob_neg"].shape == (s, s)
     assert t["glob_pos"].diagonal().all() and not (t["glob_pos"] & t["glob_neg"]).any()
     assert t["glob_neg"].mean() > 0.5  # most sampled pairs are far apart
+
+
+def test_planarity_stats_split_the_inliers_by_the_geometry_of_their_points(sample):
+    """Correct matches on the "non-planar" level-0 points and wrong ones (pixels 40 px off) on the others:
+    every inlier is non-planar and the planar IR is 0. (The tiny config's 15-cm points are too sparse for
+    benchmarks.planarity's 12.5-cm neighbourhoods, so the flags are given: the points left of the median.)"""
+    from grip import geometry
+    from tools.match_check import planarity_stats
+
+    pts = sample.pyramid.points[0].astype(np.float64)
+    flag = pts[:, 0] < np.median(pts[:, 0])
+    uv, z = geometry.project(geometry.transform_points(sample.T_camera_from_cloud, pts), sample.K)
+    h, w = sample.depth.shape
+    keep = (z > 0) & (uv[:, 0] > 45) & (uv[:, 0] < w - 45) & (uv[:, 1] > 0) & (uv[:, 1] < h - 1)
+    assert flag[keep].any() and (~flag[keep]).any()
+    pixels = uv[keep] + np.where(flag[keep], 0.0, 40.0)[:, None] * np.array([1.0, 0.0])
+    out = planarity_stats(sample, pixels, pts[keep], flag)
+    assert out["ir_planar"] == 0.0 and out["inliers_nonplanar"] == 1.0 and out["ir_nonplanar"] > 0.5
+    assert out["nonplanar_matches"] == pytest.approx(flag[keep].mean())
+    assert out["nonplanar_points"] == pytest.approx(flag.mean())

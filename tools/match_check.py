@@ -7,7 +7,10 @@
 - fine: the IR of the fine matching run on the ground-truth patch pairs (overlap > 0.3) instead of the
   predicted ones, beside the chance IR of those pairs (any pixel with depth x any point of the node), so the
   coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
-  above the true partner of a ground-truth pixel (0 = separated, 50 % = no information).
+  above the true partner of a ground-truth pixel (0 = separated, 50 % = no information);
+- by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (benchmarks/planarity.py:
+  a neighbour's normal within 12.5 cm is > 30 deg from its own) and of those on a plane, and the share of the
+  inliers that lie on non-planar points, beside the non-planar share of all level-0 points.
 
     python -m tools.match_check CKPT --bench BENCH [--split val] [--pairs 6]
 """
@@ -99,6 +102,35 @@ def fine_negatives_above(img_f: np.ndarray, pcd_f: np.ndarray, targets: dict[str
     return float(above[keep].mean())
 
 
+def planarity_stats(
+    sample: Sample, pixels: np.ndarray, points: np.ndarray, nonplanar: np.ndarray | None = None
+) -> dict[str, float]:
+    """IR of the matches (pixels (K, 2) original image, points (K, 3) = level-0 points) split by whether the
+    matched point is non-planar (``nonplanar`` (N_0,) bool over the level-0 points, default
+    benchmarks.planarity.nonplanar_mask): {"ir_nonplanar", "ir_planar", "inliers_nonplanar" (share of the
+    inliers), "nonplanar_matches", "nonplanar_points" (shares of the matches / of all level-0 points)}."""
+    from scipy.spatial import cKDTree
+
+    from benchmarks.planarity import nonplanar_mask
+    from grip import metrics
+
+    level0 = sample.pyramid.points[0].astype(np.float64)
+    flag = nonplanar_mask(level0) if nonplanar is None else np.asarray(nonplanar, bool)
+    nan = float("nan")
+    if len(points) == 0:
+        return {"ir_nonplanar": nan, "ir_planar": nan, "inliers_nonplanar": nan, "nonplanar_matches": nan,
+                "nonplanar_points": float(flag.mean())}  # fmt: skip
+    matched = flag[cKDTree(level0).query(np.asarray(points, np.float64))[1]]
+    inl = metrics.inlier_mask(pixels, points, sample.depth, sample.K, sample.T_camera_from_cloud)
+
+    def share(mask: np.ndarray, of: np.ndarray) -> float:
+        return float(mask[of].mean()) if of.any() else nan
+
+    return {"ir_nonplanar": share(inl, matched), "ir_planar": share(inl, ~matched),
+            "inliers_nonplanar": share(matched, inl), "nonplanar_matches": float(matched.mean()),
+            "nonplanar_points": float(flag.mean())}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tools.match_check", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
@@ -124,7 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         targets = compute_targets(s, cfg, np.random.default_rng(0))
         ov = targets["overlaps"]
         row = coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask)
-        row["pir"] = patch_inlier_ratio(s, cfg, match_and_solve(feats, s, cfg), ov)
+        reg = match_and_solve(feats, s, cfg)
+        row["pir"] = patch_inlier_ratio(s, cfg, reg, ov)
+        row |= planarity_stats(s, reg.pixels, reg.points)
         row["neg_above"] = fine_negatives_above(img_f, pcd_f, targets)
         rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
@@ -133,7 +167,11 @@ def main(argv: list[str] | None = None) -> int:
           f"(chance 0.5), spread {mean['spread']:.4f}, PIR {100 * mean['pir']:.1f} %; fine IR on the "
           f"ground-truth patch pairs {100 * mean['fine_ir']:.1f} % "
           f"(chance {100 * mean['chance']:.1f} %); fine-loss negatives above the true partner "
-          f"{100 * mean['neg_above']:.1f} % (chance 50 %)")  # fmt: skip
+          f"{100 * mean['neg_above']:.1f} % (chance 50 %); IR of the matches on non-planar points "
+          f"{100 * mean['ir_nonplanar']:.1f} %, on planes {100 * mean['ir_planar']:.1f} % "
+          f"({100 * mean['nonplanar_matches']:.0f} % of the matches and "
+          f"{100 * mean['inliers_nonplanar']:.0f} % of the inliers on non-planar points, "
+          f"{100 * mean['nonplanar_points']:.0f} % of all level-0 points)")  # fmt: skip
     return 0
 
 

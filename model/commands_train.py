@@ -1,4 +1,4 @@
-"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial]``."""  # noqa: E501
+"""``grip train --config CFG --bench BENCH --stage {1,2} --out RUN [--resume] [--init RUN1] [--init-partial] [--init-skip P,...]``."""  # noqa: E501
 
 from __future__ import annotations
 
@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--init-partial", action="store_true",
         help="with --init: skip the checkpoint's tensors the config lacks or shapes differently (logged)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--init-skip", default="", metavar="PREFIX[,PREFIX...]",
+        help="with --init: leave the tensors whose names start with these at their initialisation",
     )  # fmt: skip
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (smoke runs)")
     parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
@@ -74,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.init_partial and (args.stage == 2 or not args.init):
         raise GripInputError("--init-partial", "applies to --init of a stage-1 run")
+    init_skip = tuple(p for p in args.init_skip.split(",") if p)
+    if init_skip and (args.stage == 2 or not args.init):
+        raise GripInputError("--init-skip", "applies to --init of a stage-1 run")
     cfg = resolve_config(args)
     if args.stage == 2:
         from model.train_stage2 import train_stage2
@@ -86,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         from model.train import train_stage1
 
         summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
-                               init_partial=args.init_partial,
+                               init_partial=args.init_partial, init_skip=init_skip,
                                max_steps=args.max_steps,
                                quiet=args.quiet)  # fmt: skip
     print(json.dumps(summary, indent=1))

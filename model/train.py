@@ -521,20 +521,28 @@ def new_stage1(cfg: ModelConfig) -> Stage1Net:
 
 
 def init_weights(
-    net: nn.Module, src: dict[str, Tensor], name: str, *, partial: bool
+    net: nn.Module, src: dict[str, Tensor], name: str, *, partial: bool, skip: tuple[str, ...] = ()
 ) -> tuple[list[str], list[str]]:
     """Load ``src`` into ``net`` for ``--init``; returns (loaded keys, skipped source keys).
 
     Tensors of ``net`` that ``src`` lacks keep their initialisation (a layer the source run did not have).
     A source tensor of another shape, or one ``net`` lacks, is an error unless ``partial`` (then skipped:
-    e.g. the encoder and image backbone of a 4-stage run carried into a 3-stage config).
+    e.g. the encoder and image backbone of a 4-stage run carried into a 3-stage config). Source tensors whose
+    name starts with one of ``skip`` are never loaded (``--init-skip``: the same modules reset in an
+    ablation's control arm as a reshaped config resets in its other arm).
     """
     own = net.state_dict()
+    unknown = [p for p in skip if not any(k.startswith(p) for k in src)]
+    if unknown:
+        raise GripInputError(name, f"--init-skip: no tensor of the checkpoint starts with {unknown}",
+                             field="weights")  # fmt: skip
     skipped = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
-    if skipped and not partial:
+    misfit = list(skipped)
+    skipped += [k for k in src if k not in skipped and k.startswith(tuple(skip))]
+    if misfit and not partial:
         detail = [f"{k} {tuple(src[k].shape)} vs {tuple(own[k].shape) if k in own else 'absent'}"
-                  for k in skipped[:3]]  # fmt: skip
-        raise GripInputError(name, f"--init weights do not fit the config ({len(skipped)} tensors: "
+                  for k in misfit[:3]]  # fmt: skip
+        raise GripInputError(name, f"--init weights do not fit the config ({len(misfit)} tensors: "
                              f"{'; '.join(detail)}); --init-partial skips them", field="weights")  # fmt: skip
     kept = {k: v for k, v in src.items() if k not in skipped}
     net.load_state_dict(kept, strict=False)
@@ -547,7 +555,8 @@ LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s
 
 def train_stage1(
     cfg: ModelConfig, bench: str | Path, out: str | Path, *, resume: bool = False, init: str | None = None,
-    init_partial: bool = False, max_steps: int | None = None, quiet: bool = False,
+    init_partial: bool = False, init_skip: tuple[str, ...] = (), max_steps: int | None = None,
+    quiet: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Train stage 1 on ``bench`` into ``out``. Returns a summary (steps, best val metrics, timing)."""
     dist_info = _init_distributed()
@@ -566,7 +575,7 @@ def train_stage1(
         from model.inference import load_checkpoint
 
         src, _, _ = load_checkpoint(init)
-        kept, skipped = init_weights(net, src.state_dict(), init, partial=init_partial)
+        kept, skipped = init_weights(net, src.state_dict(), init, partial=init_partial, skip=init_skip)
         if dist_info.main:
             missing = [k for k in net.state_dict() if k not in kept]
             extra = f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""

@@ -89,6 +89,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert main([*bad, "--init-partial", "--out", str(tmp_path / "wide"), "--max-steps", "1"]) == 0
     no_init = [*bad[:-2], "--init-partial", "--out", str(tmp_path / "x"), "--max-steps", "1"]
     assert main(no_init) == 2  # --init-partial without --init
+    no_init = [*bad[:-2], "--init-skip", "transformer.", "--out", str(tmp_path / "x"), "--max-steps", "1"]
+    assert main(no_init) == 2  # --init-skip without --init
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--json", str(out)]) == 0
     res = json.loads(out.read_text())
@@ -215,6 +217,16 @@ def test_init_weights_partial():
     backbone = [k for k in kept if k.startswith("image_backbone.")]
     assert backbone and all(torch.equal(own[k], src[k]) for k in backbone)
     assert set(kept) | set(skipped) == set(src)
+    # --init-skip: the same config, the coarse path reset (what a reshaped transformer resets)
+    net = Stage1Net(tiny)
+    fresh = {k: v.clone() for k, v in net.state_dict().items()}
+    kept, skipped = init_weights(net, src, "src", partial=False, skip=("transformer.", "img_in"))
+    own = net.state_dict()
+    assert skipped and all(k.startswith(("transformer.", "img_in")) for k in skipped)
+    assert all(torch.equal(own[k], fresh[k]) for k in skipped)
+    assert all(torch.equal(own[k], src[k]) for k in kept)
+    with pytest.raises(GripInputError, match="no tensor of the checkpoint starts with"):
+        init_weights(net, src, "src", partial=False, skip=("transformers.",))
 
 
 def test_lr_schedules():

@@ -286,6 +286,8 @@ def test_fine_negatives_above_on_hand_made_features():
     assert fine_negatives_above(img, pts, t) == 0.0  # the partner (point 0) beats every negative
     t["pix_cand"] = np.array([[2, 1, 0, 3, 4]])  # partner = point 2 (cosine 0): points 1 and 0 are above it
     assert abs(fine_negatives_above(img, pts, t) - 2 / 3) < 1e-6
+    assert abs(fine_negatives_above(img, pts, t, np.array([True])) - 2 / 3) < 1e-6
+    assert np.isnan(fine_negatives_above(img, pts, t, np.array([False])))  # no anchor selected
 
 
 def test_coarse_stats_hub_and_rank_on_hand_made_features():

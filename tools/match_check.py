@@ -7,7 +7,8 @@
 - fine: the IR of the fine matching run on the ground-truth patch pairs (overlap > 0.3) instead of the
   predicted ones, beside the chance IR of those pairs (any pixel with depth x any point of the node), so the
   coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
-  above the true partner of a ground-truth pixel (0 = separated, 50 % = no information);
+  above the true partner of a ground-truth pixel (0 = separated, 50 % = no information), over all anchors
+  and apart for anchors on non-planar points and on planes;
 - by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (benchmarks/planarity.py:
   a neighbour's normal within 12.5 cm is > 30 deg from its own) and of those on a plane, and the share of the
   inliers that lie on non-planar points, beside the non-planar share of all level-0 points.
@@ -88,14 +89,17 @@ def fine_stats(
     return {"fine_ir": ir(pi, qi), "chance": ir(pix[ok][pick], pts[ok][pick])}
 
 
-def fine_negatives_above(img_f: np.ndarray, pcd_f: np.ndarray, targets: dict[str, np.ndarray]) -> float:
-    """Mean over the sampled ground-truth pixel anchors (model.targets.FineCandidates in ``targets``) of the
-    share of their fine-loss negatives whose similarity beats the true partner's: 0 = every negative below
-    the partner, 0.5 = features that carry no information, 1 = inverted."""
+def fine_negatives_above(
+    img_f: np.ndarray, pcd_f: np.ndarray, targets: dict[str, np.ndarray], anchors: np.ndarray | None = None
+) -> float:
+    """Mean over the sampled ground-truth pixel anchors (model.targets.FineCandidates in ``targets``; only
+    those where ``anchors`` (S,) is True when given) of the share of their fine-loss negatives whose
+    similarity beats the true partner's: 0 = every negative below the partner, 0.5 = features that carry no
+    information, 1 = inverted."""
     pad = np.concatenate([pcd_f, np.zeros((1, pcd_f.shape[1]), pcd_f.dtype)])
     sim = np.einsum("sc,sac->sa", img_f[targets["pixel"]], pad[targets["pix_cand"]])  # column 0 = partner
     neg = targets["pix_neg"]
-    keep = neg.any(axis=1)
+    keep = neg.any(axis=1) if anchors is None else neg.any(axis=1) & np.asarray(anchors, bool)
     if not keep.any():
         return float("nan")
     above = ((sim > sim[:, :1]) & neg).sum(axis=1) / np.maximum(neg.sum(axis=1), 1)
@@ -142,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    from benchmarks.planarity import nonplanar_mask
     from model.data import PairDataset, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve
     from model.train import patch_inlier_ratio, spread_indices
@@ -158,8 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         row = coarse_stats(img_c, pcd_c, ov, s.img_patch_mask, s.pcd_node_mask)
         reg = match_and_solve(feats, s, cfg)
         row["pir"] = patch_inlier_ratio(s, cfg, reg, ov)
-        row |= planarity_stats(s, reg.pixels, reg.points)
+        flag = nonplanar_mask(s.pyramid.points[0].astype(np.float64))
+        row |= planarity_stats(s, reg.pixels, reg.points, flag)
         row["neg_above"] = fine_negatives_above(img_f, pcd_f, targets)
+        row["neg_above_np"] = fine_negatives_above(img_f, pcd_f, targets, flag[targets["point"]])
+        row["neg_above_pl"] = fine_negatives_above(img_f, pcd_f, targets, ~flag[targets["point"]])
         rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
     print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "
@@ -167,7 +175,9 @@ def main(argv: list[str] | None = None) -> int:
           f"(chance 0.5), spread {mean['spread']:.4f}, PIR {100 * mean['pir']:.1f} %; fine IR on the "
           f"ground-truth patch pairs {100 * mean['fine_ir']:.1f} % "
           f"(chance {100 * mean['chance']:.1f} %); fine-loss negatives above the true partner "
-          f"{100 * mean['neg_above']:.1f} % (chance 50 %); IR of the matches on non-planar points "
+          f"{100 * mean['neg_above']:.1f} % (chance 50 %; anchors on non-planar points "
+          f"{100 * mean['neg_above_np']:.1f} %, on planes {100 * mean['neg_above_pl']:.1f} %); "
+          f"IR of the matches on non-planar points "
           f"{100 * mean['ir_nonplanar']:.1f} %, on planes {100 * mean['ir_planar']:.1f} % "
           f"({100 * mean['nonplanar_matches']:.0f} % of the matches and "
           f"{100 * mean['inliers_nonplanar']:.0f} % of the inliers on non-planar points, "

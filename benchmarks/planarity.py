@@ -2,9 +2,8 @@
 
 A point branch that sees only XYZ can tell places apart only where the surface is not flat. For every
 fragment of the split, the cloud is voxelised to level 0 of the point pyramid (5 cm, the cpu-e16 base voxel);
-a level-0 point is *non-planar* when the RMS distance of its neighbours within ``radius`` (12.5 cm) from their
-best-fit plane exceeds ``tol`` (1 cm) (the square root of the smallest eigenvalue of their covariance).
-Edges, corners, shelves and objects count; a wall, a floor or a table top does not.
+a level-0 point is *non-planar* when a neighbour within 12.5 cm has a normal more than 30 deg from its own
+(grip.planarity). Edges, corners, shelves and objects count; a wall, a floor or a table top does not.
 
     python benchmarks/planarity.py --bench data/synth-c1 --split train [--max-fragments 200] [--json OUT]
 """
@@ -16,40 +15,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from grip import benchmark, io
+from grip.planarity import MAX_ANGLE, RADIUS, nonplanar_mask
 from grip.pyramid import voxel_subsample
 
 LEVEL0_VOXEL = 0.05
-RADIUS = 0.125
-MAX_ANGLE = 30.0
-MIN_NEIGHBORS = 6
-
-
-def normals(points: np.ndarray, nbs: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals (N,3) of points (N,3) from their neighbour lists ``nbs`` (N lists of indices), and (N,)
-    bool: whether a point had >= MIN_NEIGHBORS neighbours (itself included); the others get a zero normal."""
-    out = np.zeros((len(points), 3))
-    ok = np.array([len(nb) >= MIN_NEIGHBORS for nb in nbs], dtype=bool)
-    for i in np.flatnonzero(ok):
-        out[i] = np.linalg.eigh(np.cov(points[nbs[i]].T, bias=True))[1][:, 0]
-    return out, ok
-
-
-def nonplanar_mask(points: np.ndarray, radius: float = RADIUS, max_angle: float = MAX_ANGLE) -> np.ndarray:
-    """(N,) bool: the points (N,3) with a neighbour within ``radius`` whose normal is more than ``max_angle``
-    degrees from their own (both normals from >= MIN_NEIGHBORS points; sparser points count as planar)."""
-    points = np.asarray(points, dtype=np.float64)
-    nbs = cKDTree(points).query_ball_point(points, radius)
-    n, ok = normals(points, nbs)
-    cos_max = np.cos(np.radians(max_angle))
-    out = np.zeros(len(points), dtype=bool)
-    for i in np.flatnonzero(ok):
-        nb = np.asarray(nbs[i])[ok[nbs[i]]]
-        out[i] = bool(np.abs(n[nb] @ n[i]).min() < cos_max)
-    return out
 
 
 def fragment_share(cloud: np.ndarray) -> tuple[int, int]:

@@ -9,7 +9,7 @@
   coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
   above the true partner of a ground-truth pixel (0 = separated, 50 % = no information), over all anchors
   and apart for anchors on non-planar points and on planes;
-- by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (benchmarks/planarity.py:
+- by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (grip.planarity:
   a neighbour's normal within 12.5 cm is > 30 deg from its own) and of those on a plane, and the share of the
   inliers that lie on non-planar points, beside the non-planar share of all level-0 points.
 
@@ -111,12 +111,12 @@ def planarity_stats(
 ) -> dict[str, float]:
     """IR of the matches (pixels (K, 2) original image, points (K, 3) = level-0 points) split by whether the
     matched point is non-planar (``nonplanar`` (N_0,) bool over the level-0 points, default
-    benchmarks.planarity.nonplanar_mask): {"ir_nonplanar", "ir_planar", "inliers_nonplanar" (share of the
+    grip.planarity.nonplanar_mask): {"ir_nonplanar", "ir_planar", "inliers_nonplanar" (share of the
     inliers), "nonplanar_matches", "nonplanar_points" (shares of the matches / of all level-0 points)}."""
     from scipy.spatial import cKDTree
 
-    from benchmarks.planarity import nonplanar_mask
     from grip import metrics
+    from grip.planarity import nonplanar_mask
 
     level0 = sample.pyramid.points[0].astype(np.float64)
     flag = nonplanar_mask(level0) if nonplanar is None else np.asarray(nonplanar, bool)
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from benchmarks.planarity import nonplanar_mask
+    from grip.planarity import nonplanar_mask
     from model.data import PairDataset, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve
     from model.train import patch_inlier_ratio, spread_indices

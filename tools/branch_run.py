@@ -8,9 +8,9 @@ and an ablation differs from its trunk in nothing but the changed values.
 Values are read as JSON (``1024``, ``0.5``, ``true``, ``[1, 2]``), else taken as strings. Only sections whose
 values do not change the network's tensors are accepted (loss, train, matching, pnp); the changes and the
 trunk's step are recorded in the config (``extra.branched_from``), so every later card of the branch and
-its published weights carry them. The rows of ``log.csv`` and
-``val.jsonl`` up to that step are copied (the branch's history starts as the trunk's); ``best`` is not: the
-branch's best is the best of its own validations.
+its published weights carry them. The rows of ``log.csv`` and ``val.jsonl`` up to that step are copied (the
+branch's history starts as the trunk's); ``best`` is not: the branch's best is the best of its own
+validations.
 """
 
 from __future__ import annotations

@@ -536,9 +536,8 @@ def init_weights(
     if unknown:
         raise GripInputError(name, f"--init-skip: no tensor of the checkpoint starts with {unknown}",
                              field="weights")  # fmt: skip
-    skipped = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
-    misfit = list(skipped)
-    skipped += [k for k in src if k not in skipped and k.startswith(tuple(skip))]
+    misfit = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
+    skipped = [k for k in src if k in misfit or k.startswith(tuple(skip))]
     if misfit and not partial:
         detail = [f"{k} {tuple(src[k].shape)} vs {tuple(own[k].shape) if k in own else 'absent'}"
                   for k in misfit[:3]]  # fmt: skip

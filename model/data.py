@@ -164,7 +164,8 @@ def coarse_overlaps_of(
 
 
 def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Coarse overlaps and fine candidates (model.targets) of a sample."""
+    """Coarse overlaps and fine candidates (model.targets) of a sample; with the loss's aux weights also the
+    fine-grid depth and normals of the depth / normal head."""
     ic, lc = cfg.image, cfg.loss
     K_f, ratio = _fine_grid(sample, cfg)
     # pixel thresholds are given in original-image pixels (or at loss.reference_width); the fine grid is
@@ -181,7 +182,13 @@ def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) 
         gt_pix, gt_pt, sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, owner, sample.pcd_patch_index,
         ratio, lc.fine_samples, lc.neg_radius, lc.neg_pixels * px, rng,
     )  # fmt: skip
+    aux: dict[str, np.ndarray] = {}
+    if lc.aux:
+        normals, valid = tg.depth_normals(sample.depth_f, K_f)
+        aux = {"aux_depth": sample.depth_f.reshape(-1).astype(np.float32),
+               "aux_normal": normals.reshape(-1, 3), "aux_normal_valid": valid.reshape(-1)}  # fmt: skip
     return {
+        **aux,
         "overlaps": overlaps,
         "gt_pixel": gt_pix,
         "gt_point": gt_pt,

@@ -150,3 +150,18 @@ def circle_losses(
         ))  # fmt: skip
     fine = sum(fines) / len(fines)
     return cfg.coarse_weight * coarse + cfg.fine_weight * fine, coarse, fine
+
+
+def aux_losses(
+    log_depth: Tensor, normals: Tensor, t: dict[str, Tensor], cfg: LossConfig
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The depth / normal head's losses (issue 12 item 7) -> (weighted total, depth, normal): mean L1 of
+    log depth over the fine pixels with sensor depth (``t["aux_depth"]`` (H_f*W_f,), 0 = none) and mean
+    1 - cos of the normals over those with a valid normal (``t["aux_normal"]`` (H_f*W_f, 3),
+    ``t["aux_normal_valid"]``). log_depth (H_f*W_f,), normals (H_f*W_f, 3) unit."""
+    has_depth = t["aux_depth"] > 0
+    target = torch.log(torch.where(has_depth, t["aux_depth"], torch.ones_like(t["aux_depth"])))
+    depth = ((log_depth - target).abs() * has_depth).sum() / has_depth.sum().clamp(min=1)
+    valid = t["aux_normal_valid"]
+    normal = ((1.0 - (normals * t["aux_normal"]).sum(-1)) * valid).sum() / valid.sum().clamp(min=1)
+    return cfg.aux_depth_weight * depth + cfg.aux_normal_weight * normal, depth, normal

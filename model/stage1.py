@@ -84,6 +84,15 @@ class Stage1Net(nn.Module):
             for layer in (self.img_ctx, self.pcd_ctx):
                 nn.init.zeros_(layer.weight)
                 nn.init.zeros_(layer.bias)
+        if ic.aux_head:
+            # dense auxiliary supervision (issue 12 item 7): log depth + normal of the fine map; training only
+            self.aux_head = nn.Sequential(
+                nn.Conv2d(ic.fine_dim, ic.fine_dim, 3, padding=1), nn.ReLU(inplace=True),
+                nn.Conv2d(ic.fine_dim, 4, 1),
+            )  # fmt: skip
+            nn.init.constant_(self.aux_head[-1].bias, 0.0)
+            with torch.no_grad():
+                self.aux_head[-1].bias[0] = 1.0  # log depth ~ e (2.7 m) at the start
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
@@ -150,6 +159,13 @@ class Stage1Net(nn.Module):
             img_skips=img_skips,
             pcd_skips=pcd_skips,
         )
+
+    def aux_predictions(self, img_map_f: Tensor) -> tuple[Tensor, Tensor]:
+        """The depth / normal head (``image.aux_head``) on the backbone's fine map (1, C_f, H_f, W_f) ->
+        (log depth (H_f*W_f,), camera-frame unit normals (H_f*W_f, 3)), grid row-major. Training only: the
+        losses (model.losses.aux_losses) are its only use."""
+        out = self.aux_head(img_map_f).flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, 4)
+        return out[:, 0], F.normalize(out[:, 1:], dim=1)
 
     def fine_context(
         self,

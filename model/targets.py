@@ -7,7 +7,9 @@ sampled at the fine-grid cell centres (nearest), 0 = invalid. Pixel thresholds a
 - fine ground truth: mutual nearest neighbours (grip.gt, PROTOCOL §2) between the back-projected fine
   pixels and the level-0 points moved by the ground-truth pose;
 - coarse overlaps (M, N_c), **ours**: the larger of the image-side and point-side overlap fractions
-  (see :func:`coarse_overlaps`; each level-0 point belongs to its nearest node).
+  (see :func:`coarse_overlaps`; each level-0 point belongs to its nearest node);
+- surface normals of the depth on the fine grid (:func:`depth_normals`), for the optional depth / normal
+  head (``image.aux_head``: dense auxiliary supervision of the image branch, issue 12 item 7).
 """
 
 from __future__ import annotations
@@ -181,3 +183,68 @@ def fine_candidates(
     return FineCandidates(
         pixel, point, pix_cand, pix_pos, pix_neg, pt_cand, pt_pos, pt_neg, glob_pos, glob_neg
     )
+
+
+def depth_normals(
+    depth_f: np.ndarray, K_f: np.ndarray, max_jump: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame unit normals of a depth map (H, W) metres (0 = invalid) with intrinsics K_f ->
+    (normals (H, W, 3) float32 facing the camera, valid (H, W) bool).
+
+    The normal at a pixel is the cross product of the central differences of the back-projected points
+    (right - left, down - up); valid where the pixel and its four neighbours have depth, no neighbour's depth
+    differs from the pixel's by more than ``max_jump`` times it (no occlusion edge) and the image border is
+    not touched. Reference: :func:`depth_normals_reference`."""
+    depth = np.asarray(depth_f, dtype=np.float64)
+    h, w = depth.shape
+    normals = np.zeros((h, w, 3), np.float32)
+    valid = np.zeros((h, w), bool)
+    if h < 3 or w < 3:
+        return normals, valid
+    v, u = np.mgrid[0:h, 0:w]
+    uv = np.stack([u.reshape(-1), v.reshape(-1)], 1).astype(np.float64)
+    pts = geometry.backproject_pixels(uv, depth.reshape(-1), K_f).reshape(h, w, 3)
+    n = np.cross(pts[2:, 1:-1] - pts[:-2, 1:-1], pts[1:-1, 2:] - pts[1:-1, :-2])  # (H-2, W-2, 3)
+    z = depth[1:-1, 1:-1]
+    ok = z > 0
+    for nb in (depth[1:-1, 2:], depth[1:-1, :-2], depth[2:, 1:-1], depth[:-2, 1:-1]):
+        ok &= (nb > 0) & (np.abs(nb - z) <= max_jump * z)
+    norm = np.linalg.norm(n, axis=-1)
+    ok &= norm > 0
+    n = n / np.where(ok, norm, 1.0)[..., None]
+    n = np.where((np.sum(n * pts[1:-1, 1:-1], axis=-1) > 0)[..., None], -n, n)  # face the camera
+    normals[1:-1, 1:-1] = np.where(ok[..., None], n, 0.0)
+    valid[1:-1, 1:-1] = ok
+    return normals, valid
+
+
+def depth_normals_reference(
+    depth_f: np.ndarray, K_f: np.ndarray, max_jump: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-by-pixel float64 loop of :func:`depth_normals` (the oracle of its test)."""
+    depth = np.asarray(depth_f, dtype=np.float64)
+    K = np.asarray(K_f, dtype=np.float64)
+    h, w = depth.shape
+    normals = np.zeros((h, w, 3), np.float32)
+    valid = np.zeros((h, w), bool)
+
+    def point(r: int, c: int) -> np.ndarray:
+        z = depth[r, c]
+        y = (r - K[1, 2]) / K[1, 1]
+        x = (c - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        return np.array([x * z, y * z, z])
+
+    for r in range(1, h - 1):
+        for c in range(1, w - 1):
+            z = depth[r, c]
+            nbs = [depth[r, c + 1], depth[r, c - 1], depth[r + 1, c], depth[r - 1, c]]
+            if z <= 0 or any(d <= 0 or abs(d - z) > max_jump * z for d in nbs):
+                continue
+            n = np.cross(point(r + 1, c) - point(r - 1, c), point(r, c + 1) - point(r, c - 1))
+            if np.linalg.norm(n) == 0:
+                continue
+            n /= np.linalg.norm(n)
+            if n @ point(r, c) > 0:
+                n = -n
+            normals[r, c], valid[r, c] = n, True
+    return normals, valid

@@ -48,11 +48,20 @@ class Stage1Training(nn.Module):
         self.cfg = net.config
 
     def forward(self, inputs: tuple[Any, ...], t: dict[str, Tensor]) -> dict[str, Tensor]:
-        img_c, pcd_c, img_f, pcd_f = self.net(*inputs)
-        total, coarse, fine = losses.circle_losses(img_c, pcd_c, img_f, pcd_f, t, self.cfg.loss)
+        f = self.net.features(*inputs)
+        img_c, pcd_c = f.img_feats_c, f.pcd_feats_c
+        total, coarse, fine = losses.circle_losses(
+            img_c, pcd_c, f.img_feats_f, f.pcd_feats_f, t, self.cfg.loss
+        )
         with torch.no_grad():  # collapse monitor: mean per-channel spread of the coarse features
             spread = 0.5 * (img_c.std(dim=0).mean() + pcd_c.std(dim=0).mean())
-        return {"loss": total, "coarse": coarse, "fine": fine, "spread": spread}
+        out = {"coarse": coarse, "fine": fine, "spread": spread}
+        if self.cfg.loss.aux:
+            aux, out["aux_depth"], out["aux_normal"] = losses.aux_losses(
+                *self.net.aux_predictions(f.img_map_f), t, self.cfg.loss
+            )
+            total = total + aux
+        return {"loss": total, **out}
 
 
 def target_tensors(sample: Sample, device: torch.device | str = "cpu") -> dict[str, Tensor]:
@@ -607,7 +616,8 @@ def train_stage1(
         return ValReport(val, text)
 
     stage = StageLoop(
-        card={"stage": 1}, net=net, optimizer=optimizer, step=step, log_fields=LOG_FIELDS,
+        card={"stage": 1}, net=net, optimizer=optimizer, step=step,
+        log_fields=LOG_FIELDS + (["aux_depth", "aux_normal"] if cfg.loss.aux else []),
         validate=None if val_set is None else validation, better=_better, parameters=count_parameters(net),
     )  # fmt: skip
     summary = run_training(stage, cfg, out, train_set, state, resume=resume, max_steps=max_steps, quiet=quiet,

@@ -124,3 +124,35 @@ def test_the_head_trains_the_image_branch_and_stays_out_of_forward(aux_cfg, cfg)
     with torch.no_grad():
         for a, b in zip(net(*inputs), plain(*inputs)):
             torch.testing.assert_close(a, b)
+
+
+@pytest.mark.torch
+@pytest.mark.usefixtures("one_torch_thread")
+def test_grip_train_logs_the_aux_losses(bench, tmp_path):
+    from pathlib import Path
+
+    from grip.cli import main
+
+    tiny = Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml"
+    cfg = tmp_path / "aux.yaml"
+    cfg.write_text(f"base: {tiny}\nname: tiny-aux\nimage:\n  aux_head: true\n"
+                   "loss:\n  aux_depth_weight: 0.5\n  aux_normal_weight: 0.5\n")  # fmt: skip
+    run = tmp_path / "run"
+    args = [
+        "train",
+        "--config",
+        str(cfg),
+        "--bench",
+        str(bench),
+        "--stage",
+        "1",
+        "--out",
+        str(run),
+        "--quiet",
+    ]
+    assert main([*args, "--max-steps", "2"]) == 0
+    header, *rows = (run / "log.csv").read_text().splitlines()
+    assert header.split(",")[-2:] == ["aux_depth", "aux_normal"] and len(rows) == 2
+    assert all(float(r.split(",")[-1]) > 0 for r in rows)
+    assert main([*args, "--resume", "--max-steps", "3"]) == 0  # resumes with the head and its Adam state
+    assert len((run / "log.csv").read_text().splitlines()) == 4

@@ -270,10 +270,10 @@ class ModelConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # free-form section for later stages
 
     def __post_init__(self) -> None:
-        if self.loss.aux and not self.image.aux_head:
+        if self.loss.aux != self.image.aux_head:  # a head without its loss would be an unused module (DDP)
             raise GripInputError(
                 "config",
-                "loss.aux_depth_weight / aux_normal_weight need image.aux_head: true",
+                "image.aux_head: true goes with loss.aux_depth_weight / aux_normal_weight > 0, and only then",
                 field="aux_head",
             )
 

@@ -49,11 +49,13 @@ def aux_cfg(cfg):
     )
 
 
-def test_aux_weights_without_the_head_are_a_config_error(cfg):
+def test_aux_weights_and_the_head_go_together(cfg):
     from grip.errors import GripInputError
 
     with pytest.raises(GripInputError, match="image.aux_head"):
         cfg.replace(loss=dataclasses.replace(cfg.loss, aux_depth_weight=0.1))
+    with pytest.raises(GripInputError, match="image.aux_head"):  # nor the head without them
+        cfg.replace(image=dataclasses.replace(cfg.image, aux_head=True))
 
 
 @pytest.mark.torch

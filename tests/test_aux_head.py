@@ -140,18 +140,7 @@ def test_grip_train_logs_the_aux_losses(bench, tmp_path):
     cfg.write_text(f"base: {tiny}\nname: tiny-aux\nimage:\n  aux_head: true\n"
                    "loss:\n  aux_depth_weight: 0.5\n  aux_normal_weight: 0.5\n")  # fmt: skip
     run = tmp_path / "run"
-    args = [
-        "train",
-        "--config",
-        str(cfg),
-        "--bench",
-        str(bench),
-        "--stage",
-        "1",
-        "--out",
-        str(run),
-        "--quiet",
-    ]
+    args = f"train --config {cfg} --bench {bench} --stage 1 --out {run} --quiet".split()
     assert main([*args, "--max-steps", "2"]) == 0
     header, *rows = (run / "log.csv").read_text().splitlines()
     assert header.split(",")[-2:] == ["aux_depth", "aux_normal"] and len(rows) == 2

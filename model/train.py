@@ -16,7 +16,9 @@ import csv
 import dataclasses
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -359,6 +361,25 @@ def _summary_writer(out: Path) -> Any:
         return None
 
 
+class TermSignal:
+    """``with TermSignal() as term``: SIGTERM sets ``term.seen`` instead of killing the process, so the loop
+    stops after its current step, writes ``last`` and returns normally, closing its DataLoader workers (a
+    trainer killed mid-step left its worker behind). Only in the main thread; the old handler is restored."""
+
+    def __enter__(self) -> TermSignal:
+        self.seen, self._old = False, None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.seen = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+
 def _stop_together(want_stop: bool, dist_info: DistInfo) -> bool:
     """Whether any rank wants to stop (all ranks stop at the same step)."""
     if dist_info.world <= 1:
@@ -408,86 +429,91 @@ def run_training(
             g["lr"] = lr * g.get("lr_scale", 1.0)
         return lr
 
-    while s.epoch < tc.epochs and not stop:
-        lr = set_lr()
-        train_set.set_epoch(s.epoch)
-        order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
-        loader = torch.utils.data.DataLoader(
-            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
-            num_workers=tc.num_workers, persistent_workers=False,
-        )  # fmt: skip
-        bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
-                   disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
-        t_data = time.time()
-        for index, sample in zip(order.tolist(), loader):
-            data_s = time.time() - t_data
-            t0 = time.time()
-            if tc.schedule != "exponential":
-                lr = set_lr()
-            out_losses, fields = stage.step(sample, int(index), s.epoch)
-            optimizer.zero_grad(set_to_none=True)
-            out_losses["loss"].backward()
-            if tc.grad_clip and tc.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-            optimizer.step()
-            s.step += 1
-            s.epoch_step += 1
-            step_s = time.time() - t0
-            step_times.append(step_s)
-            bar.update(1)
-            vals = {k: float(v.detach()) for k, v in out_losses.items()}
-            if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
-                log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
-                           "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
-                           **fields})  # fmt: skip
-                if writer is not None:
-                    for k, v in vals.items():
-                        writer.add_scalar(f"train/{k}", v, s.step)
-                bar.set_postfix(
-                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
-                )
-            if dist_info.main and tc.save_every and s.step % tc.save_every == 0:
-                checkpoint("last")
-            want_stop = (max_steps is not None and s.step >= max_steps) or (
-                tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600
-            )
-            if _stop_together(want_stop, dist_info):
-                stop = True
-                break
+    with TermSignal() as term:  # SIGTERM: stop after this step, save last, exit (its workers with it)
+        while s.epoch < tc.epochs and not stop:
+            lr = set_lr()
+            train_set.set_epoch(s.epoch)
+            order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
+            loader = torch.utils.data.DataLoader(
+                train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
+                num_workers=tc.num_workers, persistent_workers=False,
+            )  # fmt: skip
+            bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
+                       disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
             t_data = time.time()
-        bar.close()
-        epoch_done = s.epoch_step >= steps_per_epoch
-        if epoch_done:
-            s.epoch += 1
-            s.epoch_step = 0
-        if dist_info.main:
-            val = None
-            if stage.validate is not None and (epoch_done or stop):
-                t_v = time.time()
-                report = stage.validate()
-                val = report.metrics
-                with open(out / "val.jsonl", "a") as fh:
-                    fh.write(json.dumps({"step": s.step, "epoch": s.epoch, **val, **report.extra}) + "\n")
-                _log(f"val after step {s.step}: {report.text} ({time.time() - t_v:.0f} s)")
-                if writer is not None:
-                    for k in ("IR", "FMR", "RR"):
-                        writer.add_scalar(f"val/{k}", val[k], s.step)
-                if stage.better(val, s.best):
-                    s.best = dict(val, step=s.step, epoch=s.epoch)
-                    checkpoint("best", val)
-            elif stage.validate is None:
-                checkpoint("best")
-            checkpoint("last", val)
-        if dist_info.world > 1:
-            import torch.distributed as dist
+            for index, sample in zip(order.tolist(), loader):
+                data_s = time.time() - t_data
+                t0 = time.time()
+                if tc.schedule != "exponential":
+                    lr = set_lr()
+                out_losses, fields = stage.step(sample, int(index), s.epoch)
+                optimizer.zero_grad(set_to_none=True)
+                out_losses["loss"].backward()
+                if tc.grad_clip and tc.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+                optimizer.step()
+                s.step += 1
+                s.epoch_step += 1
+                step_s = time.time() - t0
+                step_times.append(step_s)
+                bar.update(1)
+                vals = {k: float(v.detach()) for k, v in out_losses.items()}
+                if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
+                    log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
+                               "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
+                               **fields})  # fmt: skip
+                    if writer is not None:
+                        for k, v in vals.items():
+                            writer.add_scalar(f"train/{k}", v, s.step)
+                    bar.set_postfix(
+                        loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
+                    )
+                if dist_info.main and tc.save_every and s.step % tc.save_every == 0:
+                    checkpoint("last")
+                want_stop = (
+                    term.seen
+                    or (max_steps is not None and s.step >= max_steps)
+                    or (tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600)
+                )
+                if _stop_together(want_stop, dist_info):
+                    stop = True
+                    break
+                t_data = time.time()
+            bar.close()
+            epoch_done = s.epoch_step >= steps_per_epoch
+            if epoch_done:
+                s.epoch += 1
+                s.epoch_step = 0
+            if dist_info.main:
+                val = None
+                if term.seen:
+                    _log(f"SIGTERM: stopped after step {s.step}; last saved, no validation")
+                elif stage.validate is not None and (epoch_done or stop):
+                    t_v = time.time()
+                    report = stage.validate()
+                    val = report.metrics
+                    with open(out / "val.jsonl", "a") as fh:
+                        fh.write(json.dumps({"step": s.step, "epoch": s.epoch, **val, **report.extra}) + "\n")
+                    _log(f"val after step {s.step}: {report.text} ({time.time() - t_v:.0f} s)")
+                    if writer is not None:
+                        for k in ("IR", "FMR", "RR"):
+                            writer.add_scalar(f"val/{k}", val[k], s.step)
+                    if stage.better(val, s.best):
+                        s.best = dict(val, step=s.step, epoch=s.epoch)
+                        checkpoint("best", val)
+                elif stage.validate is None:
+                    checkpoint("best")
+                checkpoint("last", val)
+            if dist_info.world > 1:
+                import torch.distributed as dist
 
-            dist.barrier()
+                dist.barrier()
     if log is not None:
         log.close()
     if writer is not None:
         writer.close()
     summary.update(
-        steps=s.step, epochs=s.epoch, best=s.best, hours=(time.time() - t_start) / 3600,
+        steps=s.step, epochs=s.epoch, best=s.best, hours=(time.time() - t_start) / 3600, terminated=term.seen,
         median_step_s=float(np.median(step_times)) if step_times else None,
     )  # fmt: skip
     if dist_info.main:

@@ -198,6 +198,48 @@ def test_ddp_two_processes(bench, tmp_path):
     assert "world 2" in res.stderr
 
 
+def test_sigterm_stops_after_the_step_and_saves_last(bench, tmp_path):
+    """A trainer sent SIGTERM (``kill PID``) finishes its step, writes ``last`` and exits 0: nothing lost, no
+    DataLoader worker left behind."""
+    import signal
+    import time
+
+    run = tmp_path / "term"
+    cfg = tmp_path / "workers.yaml"
+    cfg.write_text(f"base: {TINY}\nname: tiny-workers\ntrain:\n  num_workers: 1\n")  # as cpu-small's
+    cmd = [sys.executable, "-m", "grip.cli", "train", "--config", str(cfg), "--bench", str(bench), "--out",
+           str(run), "--epochs", "1000", "--threads", "1"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=dict(os.environ, OMP_NUM_THREADS="1"), stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            log = run / "log.csv"
+            if log.is_file() and len(log.read_text().splitlines()) >= 2:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    assert "SIGTERM: stopped after step" in err
+    card = json.loads((run / "last.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["terminated"] is True and card["step"] == summary["steps"] >= 1
+    time.sleep(1.0)
+    left = []  # processes still running with this run's folder on their command line (its data worker)
+    for proc_dir in Path("/proc").glob("[0-9]*"):
+        try:
+            if str(run).encode() in (proc_dir / "cmdline").read_bytes():
+                left.append(proc_dir.name)
+        except OSError:
+            continue
+    assert not left
+
+
 def test_init_weights_partial():
     """--init-partial copies every tensor that fits and leaves the others at their initialisation; without it
     a misfit is a GripInputError naming the tensors."""

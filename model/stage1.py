@@ -90,9 +90,8 @@ class Stage1Net(nn.Module):
                 nn.Conv2d(ic.fine_dim, ic.fine_dim, 3, padding=1), nn.ReLU(inplace=True),
                 nn.Conv2d(ic.fine_dim, 4, 1),
             )  # fmt: skip
-            nn.init.constant_(self.aux_head[-1].bias, 0.0)
-            with torch.no_grad():
-                self.aux_head[-1].bias[0] = 1.0  # log depth ~ e (2.7 m) at the start
+            with torch.no_grad():  # log depth 1 (e = 2.7 m), normal channels 0 at the start
+                self.aux_head[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 

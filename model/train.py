@@ -391,9 +391,17 @@ def _stop_together(want_stop: bool, dist_info: DistInfo) -> bool:
     return bool(flag.item() > 0)
 
 
-def run_training(
+def run_training(stage: StageLoop, cfg: ModelConfig, out: Path, train_set: PairDataset, state: TrainState,
+                 **kwargs: Any) -> dict[str, Any]:  # fmt: skip
+    """:func:`_train_epochs` with SIGTERM turned into a stop after the current step (:class:`TermSignal`):
+    ``last`` written, no validation, ``summary["terminated"]`` true, a normal return."""
+    with TermSignal() as term:
+        return _train_epochs(stage, cfg, out, train_set, state, term=term, **kwargs)
+
+
+def _train_epochs(
     stage: StageLoop, cfg: ModelConfig, out: Path, train_set: PairDataset, state: TrainState, *,
-    resume: bool, max_steps: int | None, quiet: bool, dist_info: DistInfo | None = None,
+    resume: bool, max_steps: int | None, quiet: bool, term: TermSignal, dist_info: DistInfo | None = None,
     tensorboard: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """The epochs of a run from ``state`` (updated in place): lr from :func:`lr_at`, the seeded
@@ -429,85 +437,84 @@ def run_training(
             g["lr"] = lr * g.get("lr_scale", 1.0)
         return lr
 
-    with TermSignal() as term:  # SIGTERM: stop after this step, save last, exit (its workers with it)
-        while s.epoch < tc.epochs and not stop:
-            lr = set_lr()
-            train_set.set_epoch(s.epoch)
-            order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
-            loader = torch.utils.data.DataLoader(
-                train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
-                num_workers=tc.num_workers, persistent_workers=False,
-            )  # fmt: skip
-            bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
-                       disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
-            t_data = time.time()
-            for index, sample in zip(order.tolist(), loader):
-                data_s = time.time() - t_data
-                t0 = time.time()
-                if tc.schedule != "exponential":
-                    lr = set_lr()
-                out_losses, fields = stage.step(sample, int(index), s.epoch)
-                optimizer.zero_grad(set_to_none=True)
-                out_losses["loss"].backward()
-                if tc.grad_clip and tc.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-                optimizer.step()
-                s.step += 1
-                s.epoch_step += 1
-                step_s = time.time() - t0
-                step_times.append(step_s)
-                bar.update(1)
-                vals = {k: float(v.detach()) for k, v in out_losses.items()}
-                if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
-                    log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
-                               "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
-                               **fields})  # fmt: skip
-                    if writer is not None:
-                        for k, v in vals.items():
-                            writer.add_scalar(f"train/{k}", v, s.step)
-                    bar.set_postfix(
-                        loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
-                    )
-                if dist_info.main and tc.save_every and s.step % tc.save_every == 0:
-                    checkpoint("last")
-                want_stop = (
-                    term.seen
-                    or (max_steps is not None and s.step >= max_steps)
-                    or (tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600)
+    while s.epoch < tc.epochs and not stop:
+        lr = set_lr()
+        train_set.set_epoch(s.epoch)
+        order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
+        loader = torch.utils.data.DataLoader(
+            train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
+            num_workers=tc.num_workers, persistent_workers=False,
+        )  # fmt: skip
+        bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
+                   disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
+        t_data = time.time()
+        for index, sample in zip(order.tolist(), loader):
+            data_s = time.time() - t_data
+            t0 = time.time()
+            if tc.schedule != "exponential":
+                lr = set_lr()
+            out_losses, fields = stage.step(sample, int(index), s.epoch)
+            optimizer.zero_grad(set_to_none=True)
+            out_losses["loss"].backward()
+            if tc.grad_clip and tc.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+            optimizer.step()
+            s.step += 1
+            s.epoch_step += 1
+            step_s = time.time() - t0
+            step_times.append(step_s)
+            bar.update(1)
+            vals = {k: float(v.detach()) for k, v in out_losses.items()}
+            if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
+                log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
+                           "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
+                           **fields})  # fmt: skip
+                if writer is not None:
+                    for k, v in vals.items():
+                        writer.add_scalar(f"train/{k}", v, s.step)
+                bar.set_postfix(
+                    loss=f"{vals['loss']:.3f}", c=f"{vals['coarse']:.3f}", f=f"{vals['fine']:.3f}"
                 )
-                if _stop_together(want_stop, dist_info):
-                    stop = True
-                    break
-                t_data = time.time()
-            bar.close()
-            epoch_done = s.epoch_step >= steps_per_epoch
-            if epoch_done:
-                s.epoch += 1
-                s.epoch_step = 0
-            if dist_info.main:
-                val = None
-                if term.seen:
-                    _log(f"SIGTERM: stopped after step {s.step}; last saved, no validation")
-                elif stage.validate is not None and (epoch_done or stop):
-                    t_v = time.time()
-                    report = stage.validate()
-                    val = report.metrics
-                    with open(out / "val.jsonl", "a") as fh:
-                        fh.write(json.dumps({"step": s.step, "epoch": s.epoch, **val, **report.extra}) + "\n")
-                    _log(f"val after step {s.step}: {report.text} ({time.time() - t_v:.0f} s)")
-                    if writer is not None:
-                        for k in ("IR", "FMR", "RR"):
-                            writer.add_scalar(f"val/{k}", val[k], s.step)
-                    if stage.better(val, s.best):
-                        s.best = dict(val, step=s.step, epoch=s.epoch)
-                        checkpoint("best", val)
-                elif stage.validate is None:
-                    checkpoint("best")
-                checkpoint("last", val)
-            if dist_info.world > 1:
-                import torch.distributed as dist
+            if dist_info.main and tc.save_every and s.step % tc.save_every == 0:
+                checkpoint("last")
+            want_stop = (
+                term.seen
+                or (max_steps is not None and s.step >= max_steps)
+                or (tc.max_hours is not None and time.time() - t_start > tc.max_hours * 3600)
+            )
+            if _stop_together(want_stop, dist_info):
+                stop = True
+                break
+            t_data = time.time()
+        bar.close()
+        epoch_done = s.epoch_step >= steps_per_epoch
+        if epoch_done:
+            s.epoch += 1
+            s.epoch_step = 0
+        if dist_info.main:
+            val = None
+            if term.seen:
+                _log(f"SIGTERM: stopped after step {s.step}; last saved, no validation")
+            elif stage.validate is not None and (epoch_done or stop):
+                t_v = time.time()
+                report = stage.validate()
+                val = report.metrics
+                with open(out / "val.jsonl", "a") as fh:
+                    fh.write(json.dumps({"step": s.step, "epoch": s.epoch, **val, **report.extra}) + "\n")
+                _log(f"val after step {s.step}: {report.text} ({time.time() - t_v:.0f} s)")
+                if writer is not None:
+                    for k in ("IR", "FMR", "RR"):
+                        writer.add_scalar(f"val/{k}", val[k], s.step)
+                if stage.better(val, s.best):
+                    s.best = dict(val, step=s.step, epoch=s.epoch)
+                    checkpoint("best", val)
+            elif stage.validate is None:
+                checkpoint("best")
+            checkpoint("last", val)
+        if dist_info.world > 1:
+            import torch.distributed as dist
 
-                dist.barrier()
+            dist.barrier()
     if log is not None:
         log.close()
     if writer is not None:

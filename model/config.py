@@ -81,6 +81,7 @@ class PointConfig:
     max_points: int = 200_000
     train_points: int = 30_000  # random subset of the fragment during training
     test_points: int | None = None  # None: all points at evaluation
+    geometry: bool = False  # level-0 neighbourhood shape as extra input (model.kpconv.local_geometry)
 
     def pyramid(self) -> PyramidConfig:
         if self.neighbor_limits is None:

@@ -57,6 +57,44 @@ def gather_padded(feats: Tensor, index: Tensor) -> Tensor:
     return padded[index]
 
 
+GEOMETRY_DIM = 11
+
+
+def local_geometry(points: Tensor, neighbors: Tensor, radius: float) -> Tensor:
+    """Second-order shape of every point's neighbourhood: points (N,3), neighbors (N,H) pad N -> (N, 11):
+    the neighbours' mean offset from the point / radius (3), their covariance / its trace (6: xx yy zz xy xz
+    yz; (I - n n^T) / 2 on a plane of normal n, d d^T on a line of direction d), the trace / radius^2 (1),
+    the share of the H slots filled (1). Sign-free (no normal orientation), export-friendly (no eigh)."""
+    valid = (neighbors < points.shape[0]).to(points.dtype).unsqueeze(-1)  # (N, H, 1)
+    rel = (gather_padded(points, neighbors) - points.unsqueeze(1)) * valid  # (N, H, 3)
+    count = valid.sum(dim=1).clamp(min=1.0)  # (N, 1)
+    mean = rel.sum(dim=1) / count
+    cen = (rel - mean.unsqueeze(1)) * valid
+    cov = torch.matmul(cen.transpose(1, 2), cen) / count.unsqueeze(-1)  # (N, 3, 3)
+    trace = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
+    six = torch.stack(
+        [cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2], cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]], dim=1
+    ) / (trace.unsqueeze(1) + 1e-12)
+    share = valid.sum(dim=1) * (1.0 / neighbors.shape[1])
+    return torch.cat([mean * (1.0 / radius), six, trace.unsqueeze(1) * (1.0 / radius**2), share], dim=1)
+
+
+def local_geometry_reference(points: np.ndarray, neighbors: np.ndarray, radius: float) -> np.ndarray:
+    """Float64 per-point loop oracle of :func:`local_geometry` -> (N, 11)."""
+    pts = np.asarray(points, np.float64)
+    n, h = neighbors.shape
+    out = np.zeros((n, GEOMETRY_DIM))
+    for i in range(n):
+        idx = neighbors[i][neighbors[i] < n]
+        rel = pts[idx] - pts[i] if len(idx) else np.zeros((0, 3))
+        mean = rel.mean(0) if len(idx) else np.zeros(3)
+        cov = (rel - mean).T @ (rel - mean) / max(len(idx), 1)
+        tr = np.trace(cov)
+        six = np.array([cov[0, 0], cov[1, 1], cov[2, 2], cov[0, 1], cov[0, 2], cov[1, 2]]) / (tr + 1e-12)
+        out[i] = np.concatenate([mean / radius, six, [tr / radius**2, len(idx) / h]])
+    return out
+
+
 class GroupNorm1d(nn.Module):
     """GroupNorm over points: (N, C) -> (N, C), statistics over all points of a channel group."""
 
@@ -190,9 +228,17 @@ class KPConvFPN(nn.Module):
         sigma_factor: float = 2.0,
         kernel_size: int = 15,
         groups: int = 32,
+        geometry: bool = False,
     ):
         super().__init__()
         self.num_stages = len(widths)
+        self.radius0 = radius_factor * base_voxel
+        # point.geometry: the level-0 neighbourhood shape (local_geometry) added to the first block's
+        # output by a zero-initialised linear layer, so a net loaded from one without it starts the same
+        self.geometry_in = nn.Linear(GEOMETRY_DIM, widths[0] // 2) if geometry else None
+        if self.geometry_in is not None:
+            nn.init.zeros_(self.geometry_in.weight)
+            nn.init.zeros_(self.geometry_in.bias)
         self.enc_first = nn.ModuleList()
         self.enc_rest = nn.ModuleList()
         self.strided = nn.ModuleList()
@@ -232,6 +278,8 @@ class KPConvFPN(nn.Module):
             first, rest = self.enc_first[level], self.enc_rest[level]
             infl = first.conv.influence(p, p, nb)  # geometry only: shared by both blocks of the level
             feats = first(p, p, feats, nb, infl)
+            if level == 0 and self.geometry_in is not None:
+                feats = feats + self.geometry_in(local_geometry(p, nb, self.radius0))
             feats = rest(p, p, feats, nb, infl)
             skips.append(feats)
         return skips

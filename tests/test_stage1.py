@@ -168,17 +168,22 @@ def _with_fine_context(cfg):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fine_context", [False, True])
-def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, fine_context):
+@pytest.mark.parametrize("variant", ["plain", "fine_context", "geometry"])
+def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, variant):
     """The dynamo exporter with dynamic point counts; onnxruntime matches torch on another cloud."""
     ort = pytest.importorskip("onnxruntime")
     torch.manual_seed(0)
-    if fine_context:
+    if variant == "fine_context":
         cfg = _with_fine_context(cfg)
+    if variant == "geometry":
+        cfg = cfg.replace(point=dataclasses.replace(cfg.point, geometry=True))
     net = Stage1Net(cfg).eval()
-    if fine_context:  # the context layers start at zero: make them matter
+    # the context / geometry layers start at zero: make them matter
+    if variant == "fine_context":
         for layer in (net.img_ctx, net.pcd_ctx):
             torch.nn.init.normal_(layer.weight)
+    if variant == "geometry":
+        torch.nn.init.normal_(net.point_backbone.geometry_in.weight)
     n = [torch.export.Dim(f"n{i}", min=4) for i in range(cfg.point.num_stages)]
     L = cfg.point.num_stages
     dyn = ({}, [{0: d} for d in n], [{0: d} for d in n], [{0: n[i + 1]} for i in range(L - 1)],

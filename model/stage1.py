@@ -62,7 +62,12 @@ class Stage1Net(nn.Module):
                 1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
             )
         self.point_backbone = KPConvFPN(
-            pc.widths, pc.fine_dim, pc.base_voxel, pc.radius_factor, pc.sigma_factor, pc.kernel_size,
+            pc.widths,
+            pc.fine_dim,
+            pc.base_voxel,
+            pc.radius_factor,
+            pc.sigma_factor,
+            pc.kernel_size,
             geometry=pc.geometry,
         )
         d = tc.d_model

@@ -61,15 +61,8 @@ class Stage1Net(nn.Module):
             self.image_backbone = ResNetFPN(
                 1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
             )
-        self.point_backbone = KPConvFPN(
-            pc.widths,
-            pc.fine_dim,
-            pc.base_voxel,
-            pc.radius_factor,
-            pc.sigma_factor,
-            pc.kernel_size,
-            geometry=pc.geometry,
-        )
+        self.point_backbone = KPConvFPN(pc.widths, pc.fine_dim, pc.base_voxel, pc.radius_factor,
+                                        pc.sigma_factor, pc.kernel_size, geometry=pc.geometry)  # fmt: skip
         d = tc.d_model
         self.img_in = nn.Linear(ic.widths[-1], d)
         self.pcd_in = nn.Linear(pc.widths[-1], d)

@@ -61,7 +61,6 @@ def test_geometry_starts_neutral_and_then_matters(cfg, sample):
         for a, b in zip(base(*inputs), net(*inputs)):
             torch.testing.assert_close(a, b)
         torch.nn.init.normal_(net.point_backbone.geometry_in.weight)
-        img_c, pcd_c, img_f, pcd_f = net(*inputs)[:4]
-        ref = base(*inputs)
-    torch.testing.assert_close(img_f, ref[2])
-    assert not torch.allclose(pcd_f, ref[3], atol=1e-3)
+        out, ref = net(*inputs), base(*inputs)
+    torch.testing.assert_close(out[2], ref[2])  # image fine features
+    assert not torch.allclose(out[3], ref[3], atol=1e-3)  # point fine features

@@ -67,7 +67,8 @@ def local_geometry(points: Tensor, neighbors: Tensor, radius: float) -> Tensor:
     the share of the H slots filled (1). Sign-free (no normal orientation), export-friendly (no eigh)."""
     valid = (neighbors < points.shape[0]).to(points.dtype).unsqueeze(-1)  # (N, H, 1)
     rel = (gather_padded(points, neighbors) - points.unsqueeze(1)) * valid  # (N, H, 3)
-    count = valid.sum(dim=1).clamp(min=1.0)  # (N, 1)
+    filled = valid.sum(dim=1)  # (N, 1)
+    count = filled.clamp(min=1.0)
     mean = rel.sum(dim=1) / count
     cen = (rel - mean.unsqueeze(1)) * valid
     cov = torch.matmul(cen.transpose(1, 2), cen) / count.unsqueeze(-1)  # (N, 3, 3)
@@ -75,7 +76,7 @@ def local_geometry(points: Tensor, neighbors: Tensor, radius: float) -> Tensor:
     six = torch.stack(
         [cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2], cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]], dim=1
     ) / (trace.unsqueeze(1) + 1e-12)
-    share = valid.sum(dim=1) * (1.0 / neighbors.shape[1])
+    share = filled * (1.0 / neighbors.shape[1])
     return torch.cat([mean * (1.0 / radius), six, trace.unsqueeze(1) * (1.0 / radius**2), share], dim=1)
 
 
@@ -86,7 +87,7 @@ def local_geometry_reference(points: np.ndarray, neighbors: np.ndarray, radius: 
     out = np.zeros((n, GEOMETRY_DIM))
     for i in range(n):
         idx = neighbors[i][neighbors[i] < n]
-        rel = pts[idx] - pts[i] if len(idx) else np.zeros((0, 3))
+        rel = pts[idx] - pts[i]  # (len(idx), 3)
         mean = rel.mean(0) if len(idx) else np.zeros(3)
         cov = (rel - mean).T @ (rel - mean) / max(len(idx), 1)
         tr = np.trace(cov)

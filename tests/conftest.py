@@ -5,6 +5,8 @@ A torch test module opts in with
 ``sample`` by name (nothing here imports torch or model/ unless a test uses it).
 """
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +14,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
+
+
+def load_benchmark_script(name: str):
+    """Import ``benchmarks/NAME.py`` (a folder of scripts, not a package) as the module ``NAME``."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture

@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark_script
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("compare_evals", ROOT / "benchmarks" / "compare_evals.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["compare_evals"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("compare_evals")
 
 
 def _write(path: Path, entries: list[tuple[str, float, bool]]) -> str:

@@ -3,25 +3,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark_script
 
 
 @pytest.fixture(scope="module")
 def figures():
-    spec = importlib.util.spec_from_file_location(
-        "results_figures", ROOT / "benchmarks" / "results_figures.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["results_figures"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("results_figures")
 
 
 def test_curves_of_a_stage2_eval_give_grip_and_its_t0(figures):

@@ -3,24 +3,16 @@ pose's RR."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
+from conftest import load_benchmark_script
 
 from grip import benchmark, metrics
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def _report_module():
-    spec = importlib.util.spec_from_file_location("stage1_report", ROOT / "benchmarks" / "stage1_report.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["stage1_report"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark_script("stage1_report")
 
 
 def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):

@@ -2,7 +2,8 @@
 
 A torch test module opts in with
 ``pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]`` and asks for ``cfg`` /
-``sample`` by name (nothing here imports torch or model/ unless a test uses it).
+``sample`` by name (nothing here imports torch or model/ unless a test uses it). ``load_benchmark_script``
+imports one of the ``benchmarks/`` scripts for its tests.
 """
 
 import importlib.util

@@ -10,10 +10,6 @@ import pytest
 from conftest import load_benchmark_script
 
 
-def _module():
-    return load_benchmark_script("compare_evals")
-
-
 def _write(path: Path, entries: list[tuple[str, float, bool]]) -> str:
     pairs = [{"scene": "s", "image": im, "cloud": "c", "IR": ir, "registered": ok} for im, ir, ok in entries]
     path.write_text(json.dumps({"pairs": pairs}))
@@ -21,7 +17,7 @@ def _write(path: Path, entries: list[tuple[str, float, bool]]) -> str:
 
 
 def test_paired_difference_over_the_common_pairs_of_several_shards(tmp_path, capsys):
-    ce = _module()
+    ce = load_benchmark_script("compare_evals")
     rng = np.random.default_rng(0)
     ir_b = rng.uniform(0, 20, 9)
     ir_a = ir_b + rng.normal(0.5, 0.2, 9)
@@ -48,7 +44,7 @@ def test_paired_difference_over_the_common_pairs_of_several_shards(tmp_path, cap
 
 
 def test_bad_sides_are_named(tmp_path):
-    ce = _module()
+    ce = load_benchmark_script("compare_evals")
     a = _write(tmp_path / "a.json", [("im0", 1.0, False)])
     b = _write(tmp_path / "b.json", [("other", 1.0, False)])
     with pytest.raises(SystemExit, match="share no pair"):

@@ -11,10 +11,6 @@ from conftest import load_benchmark_script
 from grip import benchmark, metrics
 
 
-def _report_module():
-    return load_benchmark_script("stage1_report")
-
-
 def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
     from tools.toydata import write_toy_bench
 
@@ -35,7 +31,7 @@ def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
     (tmp_path / "eval.json").write_text(json.dumps(metrics.aggregate(results)))
     out = tmp_path / "report.json"
     assert (
-        _report_module().main(
+        load_benchmark_script("stage1_report").main(
             ["--bench", str(bench), "--eval", str(tmp_path / "eval.json"), "--json", str(out)]
         )
         == 0

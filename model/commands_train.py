@@ -36,15 +36,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-hours", type=float, default=None, help="override train.max_hours")
     parser.add_argument("--epochs", type=int, default=None, help="override train.epochs (with --resume: "
                         "extend the run)")  # fmt: skip
+    parser.add_argument("--seed", type=int, default=None, help="override train.seed (the initialisation, the "
+                        "pair order, augmentation and fine anchors): a new run from --init takes a new one, "
+                        "or it replays the samples of the run it starts from")  # fmt: skip
+    parser.add_argument("--device", default="cpu", help="stage 1: cpu, cuda or cuda:N (default cpu)")
+    parser.add_argument("--bf16", action="store_true", help="stage 1: the network's forward under bfloat16 "
+                        "autocast (the losses in float32)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=None, help="override train.num_workers (data-loader "
+                        "processes preparing samples)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def train_overrides(cfg: ModelConfig, args: argparse.Namespace) -> ModelConfig:
-    """cfg with ``--max-hours`` / ``--epochs`` applied to its train section (both stages)."""
+    """cfg with ``--max-hours`` / ``--epochs`` / ``--seed`` / ``--workers`` applied to its train section (both
+    stages)."""
     import dataclasses
 
-    changes = {k: v for k, v in (("max_hours", args.max_hours), ("epochs", args.epochs)) if v is not None}
+    given = (("max_hours", args.max_hours), ("epochs", args.epochs), ("seed", args.seed),
+             ("num_workers", args.workers))  # fmt: skip
+    changes = {k: v for k, v in given if v is not None}
     if "epochs" in changes and changes["epochs"] < 1:
         raise GripInputError("--epochs", f"must be >= 1, got {changes['epochs']}")
     return cfg.replace(train=dataclasses.replace(cfg.train, **changes)) if changes else cfg
@@ -81,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
     init_skip = tuple(p for p in args.init_skip.split(",") if p)
     if init_skip and (args.stage == 2 or not args.init):
         raise GripInputError("--init-skip", "applies to --init of a stage-1 run")
+    if (args.device != "cpu" or args.bf16) and args.stage == 2:
+        raise GripInputError("--device", "--device / --bf16 apply to stage 1 (stage 2 trains on the CPU)")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise GripInputError("--device", f"{args.device} asked for, but this torch sees no CUDA device")
     cfg = resolve_config(args)
     if args.stage == 2:
         from model.train_stage2 import train_stage2
@@ -94,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
         summary = train_stage1(cfg, args.bench, args.out, resume=args.resume, init=args.init,
                                init_partial=args.init_partial, init_skip=init_skip,
-                               max_steps=args.max_steps,
-                               quiet=args.quiet)  # fmt: skip
+                               max_steps=args.max_steps, quiet=args.quiet, device=args.device,
+                               bf16=args.bf16)  # fmt: skip
     print(json.dumps(summary, indent=1))
     return 0

@@ -108,12 +108,36 @@ class TransformerConfig:
     # features (bilinear over the patch grid; inverse-distance over the nearest nodes of each point)
     fine_context: bool = False
     fine_context_k: int = 3  # nodes interpolated per level-0 point
+    # issue 26 (departures from 2D3D-MATR; the defaults are the old design, which the published weights use):
+    # input_norm: a LayerNorm without affine on each modality's backbone features before the in-projections
+    # (the peers feed GroupNorm'd maps; the raw EfficientNet laterals reached norm ~90 and saturated the
+    # first image self-attention)
+    input_norm: bool = False
+    # where the positional encodings go: "qk" (ours: added to the queries and keys of every layer),
+    # "tokens" (2D3D-MATR: added to the tokens once, before the first layer), "both"
+    pos_mode: str = "qk"
+    # fine_context_norm: the backbone's fine features and the context each L2-normalised before the sum,
+    # the context weighted by fine_context_weight (off: the raw sum, where the context's norm was 2-3x the
+    # backbone's and drowned it); the context layers then start at PyTorch's default initialisation
+    fine_context_norm: bool = False
+    fine_context_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.pos_mode not in ("qk", "tokens", "both"):
+            raise GripInputError(
+                "config", f"transformer.pos_mode must be qk, tokens or both, got {self.pos_mode!r}",
+                field="pos_mode",
+            )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class LossConfig:
     coarse_pos_overlap: float = 0.3
     coarse_neg_overlap: float = 0.2
+    # which of a (patch, node)'s two overlaps (image side, point side; model.targets.coarse_overlaps) the
+    # coarse positives / negatives are read from: "max" (ours until issue 26: 58 % of its positives are not
+    # positives by the peers' rule) or "min" (2D3D-MATR, and the peers' PIR)
+    coarse_overlap: str = "max"
     pos_margin: float = 0.1
     neg_margin: float = 1.4
     pos_optimal: float = 0.1
@@ -144,6 +168,11 @@ class LossConfig:
         return self.aux_depth_weight > 0 or self.aux_normal_weight > 0
 
     def __post_init__(self) -> None:
+        if self.coarse_overlap not in ("max", "min"):
+            raise GripInputError(
+                "config", f"loss.coarse_overlap must be max or min, got {self.coarse_overlap!r}",
+                field="coarse_overlap",
+            )  # fmt: skip
         if self.fine_mode not in ("local", "global", "both"):
             raise GripInputError(
                 "config", f"loss.fine_mode must be local, global or both, got {self.fine_mode!r}",

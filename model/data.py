@@ -177,7 +177,7 @@ def compute_targets(sample: Sample, cfg: ModelConfig, rng: np.random.Generator) 
     gt_pix, gt_pt = tg.fine_gt(
         sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, lc.gt_radius, lc.gt_pixels * px
     )
-    overlaps = coarse_overlaps_of(sample, cfg, owner)
+    overlaps = coarse_overlaps_of(sample, cfg, owner, reduce=lc.coarse_overlap)
     cand = tg.fine_candidates(
         gt_pix, gt_pt, sample.depth_f, K_f, pts_f, sample.T_camera_from_cloud, owner, sample.pcd_patch_index,
         ratio, lc.fine_samples, lc.neg_radius, lc.neg_pixels * px, rng,

@@ -73,16 +73,21 @@ class Stage1Net(nn.Module):
         self.pcd_out = nn.Linear(d, tc.coarse_dim)
         self.pos_scale_3d = float(tc.pos_scale_3d)
         self.center_features = bool(tc.center_features)
+        self.input_norm = bool(tc.input_norm)
+        self.pos_mode = tc.pos_mode
         self.fine_context_k = int(tc.fine_context_k) if tc.fine_context else 0
+        self.fine_context_weight = float(tc.fine_context_weight) if tc.fine_context_norm else None
         if self.fine_context_k:
             if ic.fine_dim != pc.fine_dim:
                 raise ValueError("transformer.fine_context needs image.fine_dim == point.fine_dim")
-            # zero-initialised: a network without the context (e.g. a published checkpoint) is the start
             self.img_ctx = nn.Linear(d, ic.fine_dim)
             self.pcd_ctx = nn.Linear(d, pc.fine_dim)
-            for layer in (self.img_ctx, self.pcd_ctx):
-                nn.init.zeros_(layer.weight)
-                nn.init.zeros_(layer.bias)
+            if self.fine_context_weight is None:
+                # the raw sum, zero-initialised: a network without the context (e.g. a published checkpoint)
+                # is the start (a normalised context cannot start at zero: its gradient there is unbounded)
+                for layer in (self.img_ctx, self.pcd_ctx):
+                    nn.init.zeros_(layer.weight)
+                    nn.init.zeros_(layer.bias)
         if ic.aux_head:
             # dense auxiliary supervision (issue 12 item 7): log depth + normal of the fine map; training only
             self.aux_head = nn.Sequential(
@@ -131,18 +136,15 @@ class Stage1Net(nn.Module):
         pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
         pcd_c, pcd_f = pcd_skips[-1], self.point_backbone.decode(pcd_skips, upsampling)
         _, _, h_c, w_c = img_map_c.shape
-        img_tok = self.img_in(img_map_c.flatten(2).squeeze(0).transpose(0, 1))  # (M, d)
-        pcd_tok = self.pcd_in(pcd_c)  # (N_c, d)
-        nodes = points[-1]
-        centred = (nodes - nodes.mean(dim=0, keepdim=True)) / self.pos_scale_3d
-        img_pos = self.img_pos(grid_coordinates(h_c, w_c, image.device).to(img_tok.dtype))
-        pcd_pos = self.pcd_pos(centred)
-        img_tok, pcd_tok = self.transformer(img_tok, pcd_tok, img_pos, pcd_pos)
+        img_tok, pcd_tok = self.coarse_tokens(img_map_c, pcd_c, points[-1])
         img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)
         pcd_feats_f = pcd_f
         if self.fine_context_k:
             img_ctx, pcd_ctx = self.fine_context(img_tok, pcd_tok, (h_c, w_c), img_map_f.shape[-2:], points)
-            img_feats_f, pcd_feats_f = img_feats_f + img_ctx, pcd_feats_f + pcd_ctx
+            img_feats_f, pcd_feats_f = (
+                self.add_context(img_feats_f, img_ctx),
+                self.add_context(pcd_feats_f, pcd_ctx),
+            )
         return Stage1Features(
             img_feats_c=self.unit(self.img_out(img_tok)),
             pcd_feats_c=self.unit(self.pcd_out(pcd_tok)),
@@ -157,6 +159,35 @@ class Stage1Net(nn.Module):
             img_skips=img_skips,
             pcd_skips=pcd_skips,
         )
+
+    def coarse_tokens(self, img_map_c: Tensor, pcd_c: Tensor, nodes: Tensor) -> tuple[Tensor, Tensor]:
+        """The coarse transformer on the backbones' coarse maps: img_map_c (1, C_img, H_c, W_c), pcd_c
+        (N_c, C_pcd), nodes (N_c, 3) -> tokens (H_c*W_c, d), (N_c, d). With ``transformer.input_norm`` each
+        modality's features are layer-normalised (no affine) before the in-projection; the positional
+        encodings go to the tokens and / or the queries and keys by ``transformer.pos_mode``."""
+        _, _, h_c, w_c = img_map_c.shape
+        img_x = img_map_c.flatten(2).squeeze(0).transpose(0, 1)  # (M, C_img)
+        pcd_x = pcd_c
+        if self.input_norm:
+            img_x = F.layer_norm(img_x, img_x.shape[-1:])
+            pcd_x = F.layer_norm(pcd_x, pcd_x.shape[-1:])
+        img_tok, pcd_tok = self.img_in(img_x), self.pcd_in(pcd_x)  # (M, d), (N_c, d)
+        centred = (nodes - nodes.mean(dim=0, keepdim=True)) / self.pos_scale_3d
+        img_pos = self.img_pos(grid_coordinates(h_c, w_c, img_map_c.device).to(img_tok.dtype))
+        pcd_pos = self.pcd_pos(centred)
+        if self.pos_mode in ("tokens", "both"):
+            img_tok, pcd_tok = img_tok + img_pos, pcd_tok + pcd_pos
+        if self.pos_mode == "tokens":
+            return self.transformer(img_tok, pcd_tok, None, None)
+        return self.transformer(img_tok, pcd_tok, img_pos, pcd_pos)
+
+    def add_context(self, feats: Tensor, ctx: Tensor) -> Tensor:
+        """Fine features (N, C) + their fine context (N, C): the raw sum, or with
+        ``transformer.fine_context_norm`` unit(feats) + fine_context_weight x unit(ctx), so the context can
+        turn a feature by at most asin(weight) (30 degrees at 0.5) whatever its norm."""
+        if self.fine_context_weight is None:
+            return feats + ctx
+        return F.normalize(feats, dim=1) + self.fine_context_weight * F.normalize(ctx, dim=1)
 
     def aux_predictions(self, img_map_f: Tensor) -> tuple[Tensor, Tensor]:
         """The depth / normal head (``image.aux_head``) on the backbone's fine map (1, C_f, H_f, W_f) ->

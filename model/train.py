@@ -42,18 +42,22 @@ from model.stage1 import Stage1Net, count_parameters
 
 # ----------------------------------------------------------------------------- the training wrapper
 class Stage1Training(nn.Module):
-    """Wraps the network: forward(inputs, targets) -> dict of losses (targets stay out of the network)."""
+    """Wraps the network: forward(inputs, targets) -> dict of losses (targets stay out of the network).
+    ``bf16``: the network runs under bfloat16 autocast on the inputs' device, its outputs go to the losses
+    in float32."""
 
-    def __init__(self, net: Stage1Net):
+    def __init__(self, net: Stage1Net, bf16: bool = False):
         super().__init__()
         self.net = net
         self.cfg = net.config
+        self.bf16 = bf16
 
     def forward(self, inputs: tuple[Any, ...], t: dict[str, Tensor]) -> dict[str, Tensor]:
-        f = self.net.features(*inputs)
-        img_c, pcd_c = f.img_feats_c, f.pcd_feats_c
+        with torch.autocast(inputs[0].device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            f = self.net.features(*inputs)
+        img_c, pcd_c = f.img_feats_c.float(), f.pcd_feats_c.float()
         total, coarse, fine = losses.circle_losses(
-            img_c, pcd_c, f.img_feats_f, f.pcd_feats_f, t, self.cfg.loss
+            img_c, pcd_c, f.img_feats_f.float(), f.pcd_feats_f.float(), t, self.cfg.loss
         )
         with torch.no_grad():  # collapse monitor: mean per-channel spread of the coarse features
             spread = 0.5 * (img_c.std(dim=0).mean() + pcd_c.std(dim=0).mean())
@@ -114,7 +118,9 @@ def load_training_state(
     if optimizer is not None and "optimizer" in card:
         params = [p for g in optimizer.param_groups for p in g["params"]]
         for i, p in enumerate(params):
-            st = {k.split(".", 2)[2]: v for k, v in tensors.items() if k.startswith(f"optim.{i}.")}
+            # Adam's step counter stays on the CPU (non-capturable Adam), its moments go to the parameter
+            st = {k.split(".", 2)[2]: v if k.endswith(".step") else v.to(p.device)
+                  for k, v in tensors.items() if k.startswith(f"optim.{i}.")}  # fmt: skip
             if st:
                 optimizer.state[p] = st
     return card
@@ -151,14 +157,17 @@ class DistInfo:
         return self.rank == 0
 
 
-def _init_distributed() -> DistInfo:
+def _init_distributed(cuda: bool = False) -> DistInfo:
+    """The torchrun rank / world (gloo on the CPU, nccl with ``cuda``: one GPU per rank, by LOCAL_RANK)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return DistInfo()
     import torch.distributed as dist
 
+    if cuda:
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
     if not dist.is_initialized():
-        dist.init_process_group("gloo")
+        dist.init_process_group("nccl" if cuda else "gloo")
     return DistInfo(dist.get_rank(), dist.get_world_size())
 
 
@@ -288,14 +297,15 @@ class StageLoop:
 
 
 def resume_config(cfg: ModelConfig, last: Path) -> tuple[ModelConfig, dict[str, Any]]:
-    """``--resume``: the run's own config from the card of ``last``, with ``cfg``'s train.max_hours and
-    train.epochs (the caller's time budget and length apply: ``--epochs`` extends a finished run), and the
-    card."""
+    """``--resume``: the run's own config from the card of ``last``, with ``cfg``'s train.max_hours,
+    train.epochs and train.num_workers (the caller's time budget, length and machine apply: ``--epochs``
+    extends a finished run), and the card."""
     if not last.is_file():
         raise GripInputError(str(last), "--resume: no last checkpoint in the run folder", code="not_found")
     card = json.loads(last.with_suffix(".json").read_text())
     run_cfg = config_from_dict(card["config"], str(last))
-    train = dataclasses.replace(run_cfg.train, max_hours=cfg.train.max_hours, epochs=cfg.train.epochs)
+    train = dataclasses.replace(run_cfg.train, max_hours=cfg.train.max_hours, epochs=cfg.train.epochs,
+                                num_workers=cfg.train.num_workers)  # fmt: skip
     return run_cfg.replace(train=train), card
 
 
@@ -597,10 +607,14 @@ LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s
 def train_stage1(
     cfg: ModelConfig, bench: str | Path, out: str | Path, *, resume: bool = False, init: str | None = None,
     init_partial: bool = False, init_skip: tuple[str, ...] = (), max_steps: int | None = None,
-    quiet: bool = False,
+    quiet: bool = False, device: str = "cpu", bf16: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
-    """Train stage 1 on ``bench`` into ``out``. Returns a summary (steps, best val metrics, timing)."""
-    dist_info = _init_distributed()
+    """Train stage 1 on ``bench`` into ``out`` on ``device`` (``bf16``: :class:`Stage1Training`'s autocast).
+    Returns a summary (steps, best val metrics, timing)."""
+    dev = torch.device(device)
+    dist_info = _init_distributed(cuda=dev.type == "cuda")
+    if dev.type == "cuda" and dist_info.world > 1:
+        dev = torch.device("cuda", torch.cuda.current_device())
     out = Path(out)
     torch.manual_seed(cfg.train.seed)
     train_set = PairDataset(bench, "train", cfg, train=True, seed=cfg.train.seed)
@@ -615,8 +629,11 @@ def train_stage1(
     if init and not resume:
         from model.inference import load_checkpoint
 
-        src, _, _ = load_checkpoint(init)
+        src, src_cfg, _ = load_checkpoint(init)
         kept, skipped = init_weights(net, src.state_dict(), init, partial=init_partial, skip=init_skip)
+        if dist_info.main and src_cfg.train.seed == tc.seed:
+            _log(f"warning: --init {init} was trained with seed {tc.seed} too, so this run replays its pair "
+                 "order, augmentation and fine anchors; pass --seed N for new samples")  # fmt: skip
         if dist_info.main:
             missing = [k for k in net.state_dict() if k not in kept]
             extra = f", {len(skipped)} of the source skipped {skipped[:4]}" if skipped else ""
@@ -624,19 +641,23 @@ def train_stage1(
                 f"--init {init}: {len(kept)} tensors loaded, {len(missing)} keep their initialisation "
                 f"{missing[:4]}{extra}"
             )
-    wrapper: nn.Module = Stage1Training(net)
+    net.to(dev)
+    wrapper: nn.Module = Stage1Training(net, bf16=bf16)
     optimizer = torch.optim.Adam(stage1_param_groups(net, tc.context_lr_scale, tc.encoder_lr_scale), lr=tc.lr,
                                  weight_decay=tc.weight_decay)  # fmt: skip
     state = restore_state(last, net, optimizer) if resume else TrainState()
     if dist_info.world > 1:
-        wrapper = nn.parallel.DistributedDataParallel(wrapper)
+        wrapper = nn.parallel.DistributedDataParallel(
+            wrapper, device_ids=[dev] if dev.type == "cuda" else None
+        )
     if dist_info.main:
         write_run_config(out, cfg)
         _log(f"stage 1 '{cfg.name}': {count_parameters(net):,} parameters, {len(train_set)} train pairs, "
-             f"neighbor limits {cfg.point.neighbor_limits}, world {dist_info.world}")  # fmt: skip
+             f"neighbor limits {cfg.point.neighbor_limits}, world {dist_info.world}, {dev}"
+             f"{' bf16' if bf16 else ''}")  # fmt: skip
 
     def step(sample: Sample, index: int, epoch: int) -> tuple[dict[str, Tensor], dict[str, Any]]:
-        out_losses = wrapper(torch_inputs(sample), target_tensors(sample))
+        out_losses = wrapper(torch_inputs(sample, dev), target_tensors(sample, dev))
         sizes = {"points": len(sample.pyramid.points[0]), "nodes": len(sample.pyramid.points[-1]),
                  "gt": len(sample.targets["gt_pixel"])}  # fmt: skip
         return out_losses, sizes

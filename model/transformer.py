@@ -73,7 +73,10 @@ class CoarseTransformer(nn.Module):
         self.cross_img = nn.ModuleList(AttentionLayer(d_model, num_heads) for _ in range(num_blocks))
         self.cross_pcd = nn.ModuleList(AttentionLayer(d_model, num_heads) for _ in range(num_blocks))
 
-    def forward(self, img: Tensor, pcd: Tensor, img_pos: Tensor, pcd_pos: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, img: Tensor, pcd: Tensor, img_pos: Tensor | None, pcd_pos: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """The positional encodings (or None: none) go to every layer's queries and keys."""
         for si, sp, ci, cp in zip(self.self_img, self.self_pcd, self.cross_img, self.cross_pcd):
             img = si(img, img, img_pos, img_pos)
             pcd = sp(pcd, pcd, pcd_pos, pcd_pos)

@@ -1,0 +1,187 @@
+"""Issue 26: the departures from 2D3D-MATR as config values (transformer.input_norm, transformer.pos_mode,
+transformer.fine_context_norm, loss.coarse_overlap), ``--seed`` and the trainer's device / bf16 path."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from grip.cli import main  # noqa: E402
+from grip.errors import GripInputError  # noqa: E402
+from model.config import load_config  # noqa: E402
+from model.data import coarse_overlaps_of, prepare_sample  # noqa: E402
+from model.inference import torch_inputs  # noqa: E402
+from model.stage1 import Stage1Net  # noqa: E402
+from model.train import Stage1Training, target_tensors  # noqa: E402
+from tools.toydata import toy_pair  # noqa: E402
+
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
+
+
+def _transformer(cfg, **changes):
+    return cfg.replace(transformer=dataclasses.replace(cfg.transformer, **changes))
+
+
+def _coarse_inputs(cfg, seed=0):
+    """Random backbone maps for Stage1Net.coarse_tokens: (1, C_img, 3, 4), (5, C_pcd), nodes (5, 3)."""
+    g = torch.Generator().manual_seed(seed)
+    img = torch.randn(1, cfg.image.widths[-1], 3, 4, generator=g)
+    pcd = torch.randn(5, cfg.point.widths[-1], generator=g)
+    return img, pcd, torch.randn(5, 3, generator=g)
+
+
+def test_config_values_are_checked(tmp_path):
+    for text, field in (("transformer:\n  pos_mode: keys\n", "pos_mode"),
+                        ("loss:\n  coarse_overlap: mean\n", "coarse_overlap")):  # fmt: skip
+        path = tmp_path / f"{field}.yaml"
+        path.write_text(text)
+        with pytest.raises(GripInputError) as err:
+            load_config(path)
+        assert err.value.field == field
+    fix = load_config("configs/cpu-e16-fix.yaml")
+    t = fix.transformer
+    assert (t.input_norm, t.pos_mode, t.fine_context_norm, fix.loss.coarse_overlap) == (
+        True,
+        "tokens",
+        True,
+        "min",
+    )
+    old = load_config("configs/cpu-e16.yaml")  # the published weights' design stays the default
+    t = old.transformer
+    assert (t.input_norm, t.pos_mode, t.fine_context_norm, old.loss.coarse_overlap) == (
+        False,
+        "qk",
+        False,
+        "max",
+    )
+
+
+def test_input_norm_makes_the_tokens_scale_free(cfg):
+    """With input_norm the coarse tokens do not change when a backbone's features are scaled (the raw
+    laterals grew to norm ~90 during training); without it they do."""
+    img, pcd, nodes = _coarse_inputs(cfg)
+    for norm in (True, False):
+        torch.manual_seed(0)
+        net = Stage1Net(_transformer(cfg, input_norm=norm)).eval()
+        with torch.no_grad():
+            a = net.coarse_tokens(img, pcd, nodes)
+            b = net.coarse_tokens(30.0 * img, 3.0 * pcd, nodes)
+        same = all(torch.allclose(x, y, atol=1e-4) for x, y in zip(a, b))
+        assert same == norm
+
+
+@pytest.mark.parametrize("mode", ["qk", "tokens", "both"])
+def test_positional_encodings_reach_the_tokens_by_pos_mode(cfg, mode):
+    """Constant features everywhere: only the positional encodings can tell the cells / nodes apart. On the
+    tokens ("tokens", "both") the outputs differ per cell; on queries and keys only ("qk") every value is
+    the same, so every cell gets the same output."""
+    torch.manual_seed(0)
+    net = Stage1Net(_transformer(cfg, pos_mode=mode)).eval()
+    img, pcd, nodes = _coarse_inputs(cfg)
+    img, pcd = torch.ones_like(img), torch.ones_like(pcd)
+    with torch.no_grad():
+        img_tok, pcd_tok = net.coarse_tokens(img, pcd, nodes)
+    spread = min(img_tok.std(dim=0).max(), pcd_tok.std(dim=0).max())
+    assert (spread > 1e-3) == (mode != "qk")
+
+
+def test_normalised_fine_context_cannot_drown_the_features(cfg):
+    """fine_context_norm: unit(f) + w unit(ctx) stays within asin(w) of f whatever the context's norm; the raw
+    sum follows a large context."""
+    g = torch.Generator().manual_seed(0)
+    feats, ctx = torch.randn(64, 8, generator=g), 100.0 * torch.randn(64, 8, generator=g)
+    ctx_cfg = _transformer(cfg, fine_context=True, fine_context_norm=True, fine_context_weight=0.5)
+    normed = Stage1Net(ctx_cfg).add_context(feats, ctx)
+    cos = torch.nn.functional.cosine_similarity(normed, feats, dim=1)
+    assert cos.min() >= np.sqrt(1 - 0.5**2) - 1e-5
+    assert (normed.norm(dim=1) >= 0.5 - 1e-5).all() and (normed.norm(dim=1) <= 1.5 + 1e-5).all()
+    raw = Stage1Net(_transformer(cfg, fine_context=True)).add_context(feats, ctx)
+    torch.testing.assert_close(raw, feats + ctx)
+    assert torch.nn.functional.cosine_similarity(raw, feats, dim=1).min() < 0.5
+    # a normalised context starts at PyTorch's initialisation (a zero context has no usable gradient)
+    assert Stage1Net(ctx_cfg).img_ctx.weight.abs().sum() > 0
+
+
+def test_min_overlap_targets_are_the_peers_rule(cfg):
+    """loss.coarse_overlap: min gives the loss the smaller of the two overlaps (the peers' positives), max
+    the larger; on a real sample they differ, min <= max everywhere."""
+    rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
+    out = {}
+    for rule in ("min", "max"):
+        c = cfg.replace(loss=dataclasses.replace(cfg.loss, coarse_overlap=rule))
+        s = prepare_sample(rgb, depth, cloud, K, T, c, train=True, rng=np.random.default_rng(0))
+        np.testing.assert_array_equal(s.targets["overlaps"], coarse_overlaps_of(s, c, reduce=rule))
+        out[rule] = s.targets["overlaps"]
+    assert (out["min"] <= out["max"] + 1e-7).all()
+    assert ((out["max"] > 0.3) & (out["min"] <= 0.3)).any()
+
+
+def test_bf16_autocast_step_gives_float32_losses_and_gradients(cfg, sample):
+    """The trainer's bf16 path on the CPU (the same code path as on CUDA): finite float32 losses close to
+    the float32 ones and gradients on every trained parameter."""
+    torch.manual_seed(0)
+    net = Stage1Net(cfg)
+    inputs, targets = torch_inputs(sample, "cpu"), target_tensors(sample, "cpu")
+    ref = Stage1Training(net)(inputs, targets)
+    out = Stage1Training(net, bf16=True)(inputs, targets)
+    assert out["loss"].dtype == torch.float32 and torch.isfinite(out["loss"])
+    assert abs(float(out["loss"]) - float(ref["loss"])) < 0.05 * abs(float(ref["loss"])) + 1e-3
+    out["loss"].backward()
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+
+
+def test_seed_flag_changes_the_samples_and_warns_on_replay(bench, tmp_path, capsys):
+    """--seed overrides train.seed (saved with the run); --init from a run of the same seed warns that the
+    samples replay, a new seed does not; --device cuda without CUDA is a clear error."""
+    base = ["train", "--config", "configs/tiny.yaml", "--bench", str(bench), "--stage", "1", "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--max-steps", "1"]) == 0
+    capsys.readouterr()
+    assert main([*base, "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a"), "--max-steps", "1"]) == 0
+    assert "replays its pair order" in capsys.readouterr().err
+    args = [
+        *base,
+        "--out",
+        str(tmp_path / "c"),
+        "--init",
+        str(tmp_path / "a"),
+        "--seed",
+        "7",
+        "--max-steps",
+        "1",
+    ]
+    assert main(args) == 0
+    assert "replays" not in capsys.readouterr().err
+    assert json.loads((tmp_path / "c" / "last.json").read_text())["config"]["train"]["seed"] == 7
+    if not torch.cuda.is_available():
+        assert main([*base, "--out", str(tmp_path / "d"), "--device", "cuda"]) == 2
+        assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_gpu_train_script_runs_end_to_end_on_the_cpu(bench, tmp_path):
+    """benchmarks/gpu_train.sh with DEVICE=cpu on a ready benchmark: it trains, then leaves the weights
+    without the optimiser (an --init checkpoint), best and the logs in OUT_DIR."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OUT_DIR": str(tmp_path / "out"), "DEVICE": "cpu", "BENCH": str(bench),
+           "RUN": str(tmp_path / "run"), "RAW": str(tmp_path / "raw"), "CONFIG": "configs/tiny.yaml",
+           "PY": sys.executable, "EXTRA": "--max-steps 2", "WORKERS": "1",
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
+    proc = subprocess.run(["benchmarks/gpu_train.sh"], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = tmp_path / "out"
+    assert {"model.safetensors", "model.json", "best.safetensors", "log.csv", "val.jsonl"} <= {
+        p.name for p in out.iterdir()
+    }
+    from safetensors.torch import load_file
+
+    weights = load_file(str(out / "model.safetensors"))
+    assert weights and all(k.startswith("model.") for k in weights)
+    assert json.loads((out / "model.json").read_text())["step"] == 2
+    init = ["train", "--config", "configs/tiny.yaml", "--bench", str(bench), "--stage", "1", "--quiet"]
+    assert main([*init, "--out", str(tmp_path / "next"), "--init", str(out / "model.safetensors"),
+                 "--seed", "1", "--max-steps", "1"]) == 0  # fmt: skip

@@ -82,6 +82,16 @@ class PointConfig:
     train_points: int = 30_000  # random subset of the fragment during training
     test_points: int | None = None  # None: all points at evaluation
     geometry: bool = False  # level-0 neighbourhood shape as extra input (model.kpconv.local_geometry)
+    # the decoder's upsampling: "nearest" (ours: the nearest coarser point's feature) or "idw" (2D3D-MATR:
+    # inverse squared-distance weights over the 3 nearest coarser points, model.kpconv.idw_upsample)
+    upsampling: str = "nearest"
+
+    def __post_init__(self) -> None:
+        if self.upsampling not in ("nearest", "idw"):
+            raise GripInputError(
+                "config", f"point.upsampling must be nearest or idw, got {self.upsampling!r}",
+                field="upsampling",
+            )  # fmt: skip
 
     def pyramid(self) -> PyramidConfig:
         if self.neighbor_limits is None:

@@ -57,6 +57,41 @@ def gather_padded(feats: Tensor, index: Tensor) -> Tensor:
     return padded[index]
 
 
+def idw_upsample(
+    feats: Tensor, q_points: Tensor, s_points: Tensor, nearest: Tensor, s_neighbors: Tensor, k: int = 3
+) -> Tensor:
+    """Support features feats (N_s, C) carried to the queries q_points (N_q, 3): inverse squared-distance
+    weights over each query's ``k`` nearest support points s_points (N_s, 3) (2D3D-MATR's knn_interpolate,
+    k = 3), searched among the support neighbours s_neighbors (N_s, H) (pad N_s, nearest first) of the
+    query's nearest support point ``nearest`` (N_q,) -- the pyramid's upsampling index. Exact wherever a
+    query's k nearest lie within that neighbour radius (2.5 voxels of the support level) -> (N_q, C)."""
+    n = s_points.shape[0]
+    cand = s_neighbors[nearest]  # (N_q, H)
+    far = torch.full_like(s_points[:1], 1e6)
+    sq = ((torch.cat([s_points, far], dim=0)[cand] - q_points.unsqueeze(1)) ** 2).sum(-1)  # (N_q, H)
+    sq_k, j = torch.topk(sq, min(k, cand.shape[1]), dim=1, largest=False)
+    idx = torch.gather(cand, 1, j)
+    # clamp, not + eps: the ONNX optimiser drops an added 1e-8 (a point on a support point then reads 0 / 0)
+    w = torch.where(idx < n, 1.0 / torch.clamp(sq_k, min=1e-8), torch.zeros_like(sq_k))
+    w = w / w.sum(dim=1, keepdim=True)
+    return (gather_padded(feats, idx) * w.unsqueeze(-1)).sum(dim=1)
+
+
+def idw_upsample_reference(
+    feats: np.ndarray, q_points: np.ndarray, s_points: np.ndarray, k: int = 3
+) -> np.ndarray:
+    """float64 oracle of :func:`idw_upsample`: each query's exact k nearest support points by brute force,
+    weights 1 / max(d^2, 1e-8) normalised. (N_s, C), (N_q, 3), (N_s, 3) -> (N_q, C)."""
+    feats, q_points, s_points = (np.asarray(a, np.float64) for a in (feats, q_points, s_points))
+    out = np.zeros((len(q_points), feats.shape[1]))
+    for i, q in enumerate(q_points):
+        sq = ((s_points - q) ** 2).sum(1)
+        near = np.argsort(sq, kind="stable")[:k]
+        w = 1.0 / np.maximum(sq[near], 1e-8)
+        out[i] = (w[:, None] * feats[near]).sum(0) / w.sum()
+    return out
+
+
 GEOMETRY_DIM = 11
 
 
@@ -230,9 +265,11 @@ class KPConvFPN(nn.Module):
         kernel_size: int = 15,
         groups: int = 32,
         geometry: bool = False,
+        upsampling: str = "nearest",
     ):
         super().__init__()
         self.num_stages = len(widths)
+        self.idw = upsampling == "idw"  # else the nearest coarser point's feature (the pyramid's index)
         self.radius0 = radius_factor * base_voxel
         # point.geometry: the level-0 neighbourhood shape (local_geometry) added to the first block's
         # output by a zero-initialised linear layer, so a net loaded from one without it starts the same
@@ -285,11 +322,26 @@ class KPConvFPN(nn.Module):
             skips.append(feats)
         return skips
 
-    def decode(self, skips: list[Tensor], upsampling: list[Tensor]) -> Tensor:
-        """Nearest-upsampling decoder from the coarsest level to level 0 -> (N_0, fine_dim)."""
+    def decode(
+        self,
+        skips: list[Tensor],
+        upsampling: list[Tensor],
+        points: list[Tensor] | None = None,
+        neighbors: list[Tensor] | None = None,
+    ) -> Tensor:
+        """Decoder from the coarsest level to level 0 -> (N_0, fine_dim): each level takes the coarser one's
+        features at its nearest coarser point, or (``upsampling="idw"``, which needs ``points`` and
+        ``neighbors``) inverse-distance weighted over its 3 nearest (:func:`idw_upsample`)."""
+        if self.idw and (points is None or neighbors is None):
+            raise ValueError("KPConvFPN(upsampling='idw').decode needs points and neighbors")
         x = skips[-1]
         for i, level in enumerate(range(self.num_stages - 2, -1, -1)):
-            up = x[upsampling[level]]  # (N_level, C)
+            if self.idw:
+                up = idw_upsample(
+                    x, points[level], points[level + 1], upsampling[level], neighbors[level + 1]
+                )
+            else:
+                up = x[upsampling[level]]  # (N_level, C)
             x = self.decoders[i](torch.cat([up, skips[level]], dim=1))
         return self.fine_head(x)
 
@@ -301,4 +353,4 @@ class KPConvFPN(nn.Module):
         upsampling: list[Tensor],
     ) -> tuple[Tensor, Tensor]:
         skips = self.encode(points, neighbors, subsampling)
-        return skips[-1], self.decode(skips, upsampling)
+        return skips[-1], self.decode(skips, upsampling, points, neighbors)

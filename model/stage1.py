@@ -62,7 +62,8 @@ class Stage1Net(nn.Module):
                 1 if ic.grayscale else 3, ic.strides, ic.widths, ic.blocks, ic.fine_stride, ic.fine_dim
             )
         self.point_backbone = KPConvFPN(pc.widths, pc.fine_dim, pc.base_voxel, pc.radius_factor,
-                                        pc.sigma_factor, pc.kernel_size, geometry=pc.geometry)  # fmt: skip
+                                        pc.sigma_factor, pc.kernel_size, geometry=pc.geometry,
+                                        upsampling=pc.upsampling)  # fmt: skip
         d = tc.d_model
         self.img_in = nn.Linear(ic.widths[-1], d)
         self.pcd_in = nn.Linear(pc.widths[-1], d)
@@ -134,7 +135,7 @@ class Stage1Net(nn.Module):
         img_skips = self.image_backbone.encode(self.normalize_image(image))
         img_map_c, img_map_f = img_skips[-1], self.image_backbone.decode(img_skips)
         pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
-        pcd_c, pcd_f = pcd_skips[-1], self.point_backbone.decode(pcd_skips, upsampling)
+        pcd_c, pcd_f = pcd_skips[-1], self.point_backbone.decode(pcd_skips, upsampling, points, neighbors)
         _, _, h_c, w_c = img_map_c.shape
         img_tok, pcd_tok = self.coarse_tokens(img_map_c, pcd_c, points[-1])
         img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)

@@ -168,7 +168,7 @@ def _with_fine_context(cfg):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["plain", "fine_context", "geometry"])
+@pytest.mark.parametrize("variant", ["plain", "fine_context", "geometry", "fixes"])
 def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, variant):
     """The dynamo exporter with dynamic point counts; onnxruntime matches torch on another cloud."""
     ort = pytest.importorskip("onnxruntime")
@@ -177,6 +177,14 @@ def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, varia
         cfg = _with_fine_context(cfg)
     if variant == "geometry":
         cfg = cfg.replace(point=dataclasses.replace(cfg.point, geometry=True))
+    if variant == "fixes":  # issue 26: input norm, encodings on the tokens, normalised context, idw decoder
+        cfg = _with_fine_context(cfg)
+        cfg = cfg.replace(
+            transformer=dataclasses.replace(
+                cfg.transformer, input_norm=True, pos_mode="tokens", fine_context_norm=True
+            ),
+            point=dataclasses.replace(cfg.point, upsampling="idw"),
+        )
     net = Stage1Net(cfg).eval()
     # the context / geometry layers start at zero: make them matter
     if variant == "fine_context":

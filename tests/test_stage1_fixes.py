@@ -185,3 +185,41 @@ def test_gpu_train_script_runs_end_to_end_on_the_cpu(bench, tmp_path):
     init = ["train", "--config", "configs/tiny.yaml", "--bench", str(bench), "--stage", "1", "--quiet"]
     assert main([*init, "--out", str(tmp_path / "next"), "--init", str(out / "model.safetensors"),
                  "--seed", "1", "--max-steps", "1"]) == 0  # fmt: skip
+
+
+def test_idw_upsampling_matches_its_float64_oracle_on_a_pyramid():
+    """point.upsampling idw: model.kpconv.idw_upsample on a real pyramid (seeded cloud) against the
+    brute-force float64 oracle; the search among the nearest node's neighbours finds the exact 3 nearest for
+    almost every point, and the nearest-feature decoder differs from both."""
+    from grip.pyramid import PyramidConfig, build_pyramid
+    from model.kpconv import idw_upsample, idw_upsample_reference
+
+    rng = np.random.default_rng(0)
+    floor = rng.uniform([0, 0, 0], [2, 2, 0.02], (6000, 3))
+    box = rng.uniform([0.5, 0.5, 0], [1.0, 1.0, 0.5], (3000, 3))
+    cloud = np.concatenate([floor, box]).astype(np.float32)
+    pyr = build_pyramid(cloud, PyramidConfig(3, 0.05, 2.5, (40, 40, 40), 100_000))
+    feats = rng.normal(size=(len(pyr.points[1]), 4)).astype(np.float32)
+    t = [
+        torch.from_numpy(x)
+        for x in (feats, pyr.points[0], pyr.points[1], pyr.upsampling[0], pyr.neighbors[1])
+    ]
+    fast = idw_upsample(*t).numpy()
+    ref = idw_upsample_reference(feats, pyr.points[0], pyr.points[1])
+    exact = np.abs(fast - ref).max(axis=1) < 1e-4
+    assert exact.mean() > 0.99
+    assert np.abs(fast - ref).mean() < 1e-3
+    assert np.abs(fast - feats[pyr.upsampling[0]]).max() > 0.1  # it blends; nearest does not
+
+
+def test_idw_config_builds_a_decoder_that_uses_it(cfg, sample):
+    """The network with point.upsampling idw runs, and its fine point features differ from the nearest
+    decoder's with the same weights (the coarse outputs are the same: the encoder is shared)."""
+    torch.manual_seed(0)
+    near = Stage1Net(cfg).eval()
+    idw = Stage1Net(cfg.replace(point=dataclasses.replace(cfg.point, upsampling="idw"))).eval()
+    idw.load_state_dict(near.state_dict())
+    with torch.no_grad():
+        a, b = near(*torch_inputs(sample)), idw(*torch_inputs(sample))
+    torch.testing.assert_close(a[1], b[1])
+    assert (a[3] - b[3]).abs().max() > 1e-3

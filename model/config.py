@@ -217,6 +217,9 @@ class TrainConfig:
     aug_jitter: float = 0.0025
     context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
     encoder_lr_scale: float = 1.0  # stage 1: lr multiplier of a pretrained image encoder (image.encoder)
+    # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
+    # fragment): the point side is prepared and run once, the loss is the mean over the K images
+    images_per_step: int = 1
 
     def __post_init__(self) -> None:
         if self.schedule not in ("exponential", "cosine"):
@@ -224,6 +227,8 @@ class TrainConfig:
                 "config", f"train.schedule must be 'exponential' or 'cosine', got {self.schedule!r}",
                 field="schedule",
             )  # fmt: skip
+        if self.images_per_step < 1:
+            raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise GripInputError(
                 "config", "train needs warmup_steps >= 0 and 0 <= min_lr_ratio <= 1", field="schedule"

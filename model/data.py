@@ -42,8 +42,10 @@ __all__ = [
     "MAX_DEPTH",
     "PairDataset",
     "Sample",
+    "View",
     "inference_spec",
     "prepare_sample",
+    "prepare_views",
     "reference_scale",
     "subset",
 ]
@@ -80,6 +82,18 @@ def augment_fragment(
     return moved.astype(np.float32), T_camera_from_cloud @ geometry.invert_pose(T_aug)
 
 
+@dataclass(frozen=True)
+class View:
+    """One image of a fragment: rgb (H, W, 3) uint8, depth (H, W) metres, K (3, 3), the ground-truth
+    T_camera_from_cloud (4, 4) and the image's path (for the metrics' records)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_camera_from_cloud: np.ndarray
+    image_path: str = ""
+
+
 def prepare_sample(
     rgb: np.ndarray,
     depth: np.ndarray,
@@ -97,29 +111,47 @@ def prepare_sample(
 ) -> Sample:
     """Build a :class:`Sample` from raw arrays (grip.preprocess for the image, the pyramid and the patches;
     training subsets and augments the cloud first). ``with_targets`` defaults to ``train``."""
+    view = View(rgb, depth, K, T_camera_from_cloud, image_path)
+    return prepare_views([view], cloud, cfg, train=train, rng=rng, scene=scene, cloud_path=cloud_path,
+                         with_targets=with_targets)[0]  # fmt: skip
+
+
+def prepare_views(
+    views: list[View], cloud: np.ndarray, cfg: ModelConfig, *, train: bool, rng: np.random.Generator,
+    scene: str = "", cloud_path: str = "", with_targets: bool | None = None,
+) -> list[Sample]:  # fmt: skip
+    """One :class:`Sample` per view of one fragment, the cloud subset, augmented and put through the pyramid
+    once (``train.images_per_step``: the point side is shared; every view's ground truth is compensated by
+    the same augmentation). One view draws from ``rng`` exactly as a single :func:`prepare_sample`."""
     pc, tc = cfg.point, cfg.train
     spec = inference_spec(cfg)
-    image, K_input = prepare_image(rgb, K, spec.input_hw)
     cloud = np.asarray(cloud, dtype=np.float32)
-    T = np.asarray(T_camera_from_cloud, dtype=np.float64)
+    T_first = np.asarray(views[0].T_camera_from_cloud, dtype=np.float64)
+    T_new = T_first
     if train:
         cloud = subset(cloud, pc.train_points, rng)
         if tc.augment:
-            cloud, T = augment_fragment(
-                cloud, T, rng, tc.aug_rotation_deg, tc.aug_translation_sigma, tc.aug_jitter
+            cloud, T_new = augment_fragment(
+                cloud, T_first, rng, tc.aug_rotation_deg, tc.aug_translation_sigma, tc.aug_jitter
             )
     else:
         cloud = subset(cloud, spec.test_points, np.random.default_rng(0))
+    old_from_new = geometry.invert_pose(T_first) @ T_new  # the augmentation's inverse (identity without)
     pyr, pcd_idx, pcd_mask, node_mask = prepare_points(cloud, spec)
-    depth_f, img_mask, _ = depth_masks(depth, spec)
-    sample = Sample(
-        image, pyr, cloud, np.asarray(K, np.float64), K_input, (int(rgb.shape[0]), int(rgb.shape[1])),
-        image_patch_index(spec), pcd_idx, pcd_mask, node_mask, scene, image_path, cloud_path, depth, depth_f,
-        T, img_mask,
-    )  # fmt: skip
-    if train if with_targets is None else with_targets:
-        sample.targets = compute_targets(sample, cfg, rng)
-    return sample
+    samples = []
+    for i, v in enumerate(views):
+        image, K_input = prepare_image(v.rgb, v.K, spec.input_hw)
+        T = T_new if i == 0 else np.asarray(v.T_camera_from_cloud, dtype=np.float64) @ old_from_new
+        depth_f, img_mask, _ = depth_masks(v.depth, spec)
+        sample = Sample(
+            image, pyr, cloud, np.asarray(v.K, np.float64), K_input, tuple(int(x) for x in v.rgb.shape[:2]),
+            image_patch_index(spec), pcd_idx, pcd_mask, node_mask, scene, v.image_path, cloud_path, v.depth,
+            depth_f, T, img_mask,
+        )  # fmt: skip
+        if train if with_targets is None else with_targets:
+            sample.targets = compute_targets(sample, cfg, rng)
+        samples.append(sample)
+    return samples
 
 
 def inference_spec(cfg: ModelConfig) -> InferenceSpec:
@@ -220,6 +252,9 @@ class PairDataset:
         self.train = train
         self.seed = seed
         self.epoch = 0
+        self.by_cloud: dict[Path, list[int]] = {}  # the pairs of each fragment (train.images_per_step)
+        for i, pair in enumerate(self.pairs):
+            self.by_cloud.setdefault(pair.cloud, []).append(i)
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -233,14 +268,28 @@ class PairDataset:
         except ValueError:
             return str(p)
 
-    def __getitem__(self, index: int) -> Sample:
+    def __getitem__(self, index: int) -> Sample | list[Sample]:
+        """The sample of pair ``index``; in training with ``train.images_per_step`` K > 1 a list: that pair
+        and up to K - 1 other pairs of its fragment (drawn without replacement, seeded by (seed, epoch,
+        index)), prepared together (:func:`prepare_views`)."""
         pair = self.pairs[index]
-        rgb, depth, cloud = load_pair_arrays(pair)
         rng = np.random.default_rng([self.seed, self.epoch, index])
-        return prepare_sample(
-            rgb, depth, cloud, pair.K, pair.T_camera_from_cloud, self.cfg, train=self.train, rng=rng,
-            scene=pair.scene, image_path=self._rel(pair.image), cloud_path=self._rel(pair.cloud),
-        )  # fmt: skip
+        k = self.cfg.train.images_per_step if self.train else 1
+        if k <= 1:
+            rgb, depth, cloud = load_pair_arrays(pair)
+            return prepare_sample(
+                rgb, depth, cloud, pair.K, pair.T_camera_from_cloud, self.cfg, train=self.train, rng=rng,
+                scene=pair.scene, image_path=self._rel(pair.image), cloud_path=self._rel(pair.cloud),
+            )  # fmt: skip
+        others = [j for j in self.by_cloud[pair.cloud] if j != index]
+        pick = np.random.default_rng([self.seed, self.epoch, index, 1]).permutation(others)[: k - 1]
+        views = []
+        for j in [index, *pick.tolist()]:
+            p = self.pairs[j]
+            views.append(View(p.read_image(), p.read_depth(max_depth=MAX_DEPTH), p.K, p.T_camera_from_cloud,
+                              self._rel(p.image)))  # fmt: skip
+        return prepare_views(views, pair.read_cloud(), self.cfg, train=True, rng=rng, scene=pair.scene,
+                             cloud_path=self._rel(pair.cloud))  # fmt: skip
 
 
 def to_numpy_inputs(sample: Sample) -> dict[str, Any]:

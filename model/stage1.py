@@ -132,10 +132,29 @@ class Stage1Net(nn.Module):
         subsampling: list[Tensor],
         upsampling: list[Tensor],
     ) -> Stage1Features:
+        return self.image_features(
+            image, points, self.point_features(points, neighbors, subsampling, upsampling)
+        )
+
+    def point_features(
+        self,
+        points: list[Tensor],
+        neighbors: list[Tensor],
+        subsampling: list[Tensor],
+        upsampling: list[Tensor],
+    ) -> list[Tensor]:
+        """The point backbone alone -> [*encoder skips (N_l, C_l), fine features (N_0, C_f)]: what
+        :meth:`image_features` takes, so several images of one fragment can share one pass."""
+        pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
+        return [*pcd_skips, self.point_backbone.decode(pcd_skips, upsampling, points, neighbors)]
+
+    def image_features(self, image: Tensor, points: list[Tensor], pcd: list[Tensor]) -> Stage1Features:
+        """The image backbone, the coarse transformer and the heads for one image (1, 3, H, W) against the
+        point backbone's output ``pcd`` (:meth:`point_features`) of the cloud ``points``."""
         img_skips = self.image_backbone.encode(self.normalize_image(image))
         img_map_c, img_map_f = img_skips[-1], self.image_backbone.decode(img_skips)
-        pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
-        pcd_c, pcd_f = pcd_skips[-1], self.point_backbone.decode(pcd_skips, upsampling, points, neighbors)
+        pcd_skips, pcd_f = pcd[:-1], pcd[-1]
+        pcd_c = pcd_skips[-1]
         _, _, h_c, w_c = img_map_c.shape
         img_tok, pcd_tok = self.coarse_tokens(img_map_c, pcd_c, points[-1])
         img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)

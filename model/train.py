@@ -52,9 +52,25 @@ class Stage1Training(nn.Module):
         self.cfg = net.config
         self.bf16 = bf16
 
-    def forward(self, inputs: tuple[Any, ...], t: dict[str, Tensor]) -> dict[str, Tensor]:
-        with torch.autocast(inputs[0].device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            f = self.net.features(*inputs)
+    def forward(
+        self, inputs: tuple[Any, ...], t: dict[str, Tensor] | list[dict[str, Tensor]]
+    ) -> dict[str, Tensor]:
+        """inputs: (images (K, 3, H, W), points, neighbors, subsampling, upsampling) of one fragment; t: the
+        targets of each image (a list of K, or one dict for K = 1). The point side runs once; the losses are
+        the means over the K images."""
+        image, points = inputs[0], inputs[1]
+        views = t if isinstance(t, list) else [t]
+        with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            pcd = self.net.point_features(*inputs[1:])
+        terms = []
+        for k, tk in enumerate(views):
+            with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                f = self.net.image_features(image[k : k + 1], points, pcd)
+            terms.append(self._losses(f, tk))
+        return {key: sum(x[key] for x in terms) / len(terms) for key in terms[0]}
+
+    def _losses(self, f: Any, t: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The losses of one image's Stage1Features, in float32 -> {"loss", "coarse", "fine", "spread"}."""
         img_c, pcd_c = f.img_feats_c.float(), f.pcd_feats_c.float()
         total, coarse, fine = losses.circle_losses(
             img_c, pcd_c, f.img_feats_f.float(), f.pcd_feats_f.float(), t, self.cfg.loss
@@ -64,7 +80,7 @@ class Stage1Training(nn.Module):
         out = {"coarse": coarse, "fine": fine, "spread": spread}
         if self.cfg.loss.aux:
             aux, out["aux_depth"], out["aux_normal"] = losses.aux_losses(
-                *self.net.aux_predictions(f.img_map_f), t, self.cfg.loss
+                *self.net.aux_predictions(f.img_map_f.float()), t, self.cfg.loss
             )
             total = total + aux
         return {"loss": total, **out}
@@ -345,12 +361,17 @@ def epoch_order(
 
 
 class CsvLog:
-    """``log.csv``: a new file with a header unless ``append`` and the file exists; flushed after each row."""
+    """``log.csv``: a new file with a header unless ``append`` and the file exists (then its own header's
+    columns are kept, so a run resumed by a newer trainer with more fields stays aligned); flushed after each
+    row."""
 
     def __init__(self, path: Path, fields: list[str], append: bool):
         new = not path.is_file() or not append
+        if not new:
+            with open(path, newline="") as fh:
+                fields = next(csv.reader(fh), None) or fields
         self.file = open(path, "w" if new else "a", newline="")
-        self.csv = csv.DictWriter(self.file, fieldnames=fields)
+        self.csv = csv.DictWriter(self.file, fieldnames=fields, extrasaction="ignore")
         if new:
             self.csv.writeheader()
 
@@ -601,7 +622,7 @@ def init_weights(
 
 
 LOG_FIELDS = ["step", "epoch", "loss", "coarse", "fine", "spread", "lr", "step_s", "data_s", "points",
-              "nodes", "gt"]  # fmt: skip
+              "nodes", "gt", "images"]  # fmt: skip
 
 
 def train_stage1(
@@ -656,10 +677,17 @@ def train_stage1(
              f"neighbor limits {cfg.point.neighbor_limits}, world {dist_info.world}, {dev}"
              f"{' bf16' if bf16 else ''}")  # fmt: skip
 
-    def step(sample: Sample, index: int, epoch: int) -> tuple[dict[str, Tensor], dict[str, Any]]:
-        out_losses = wrapper(torch_inputs(sample, dev), target_tensors(sample, dev))
-        sizes = {"points": len(sample.pyramid.points[0]), "nodes": len(sample.pyramid.points[-1]),
-                 "gt": len(sample.targets["gt_pixel"])}  # fmt: skip
+    def step(
+        sample: Sample | list[Sample], index: int, epoch: int
+    ) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        views = (
+            sample if isinstance(sample, list) else [sample]
+        )  # train.images_per_step: one fragment's views
+        inputs = torch_inputs(views[0], dev)
+        image = torch.cat([torch.from_numpy(v.image[None]) for v in views]).to(dev)
+        out_losses = wrapper((image, *inputs[1:]), [target_tensors(v, dev) for v in views])
+        sizes = {"points": len(views[0].pyramid.points[0]), "nodes": len(views[0].pyramid.points[-1]),
+                 "gt": sum(len(v.targets["gt_pixel"]) for v in views), "images": len(views)}  # fmt: skip
         return out_losses, sizes
 
     def validation() -> ValReport:

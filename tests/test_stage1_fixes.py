@@ -3,6 +3,7 @@ transformer.fine_context_norm, loss.coarse_overlap), ``--seed`` and the trainer'
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -223,3 +224,88 @@ def test_idw_config_builds_a_decoder_that_uses_it(cfg, sample):
         a, b = near(*torch_inputs(sample)), idw(*torch_inputs(sample))
     torch.testing.assert_close(a[1], b[1])
     assert (a[3] - b[3]).abs().max() > 1e-3
+
+
+def _two_views_of_one_fragment(height=128, width=160):
+    """Two cameras looking at one toy fragment: ([View, View], cloud (N, 3) in the fragment frame)."""
+    from grip import geometry
+    from model.data import View
+    from tools.toydata import look_pose, render
+
+    K = geometry.intrinsics(0.9 * width, 0.9 * width, (width - 1) / 2, (height - 1) / 2)
+    T_w_frag = look_pose(0.0, 0.0, np.array([0.0, 0.0, 0.2]))
+    _, depth_b = render(T_w_frag, K, height, width)
+    cloud = geometry.backproject_depth(depth_b, K)[0].astype(np.float32)
+    views = []
+    for yaw, x in ((-6.0, -0.1), (7.0, 0.15)):
+        T_w_cam = look_pose(yaw, 2.0, np.array([x, 0.05, 0.3]))
+        rgb, depth = render(T_w_cam, K, height, width)
+        views.append(View(rgb, depth, K, geometry.invert_pose(T_w_cam) @ T_w_frag, f"cam{x}"))
+    return views, cloud
+
+
+def test_views_of_one_fragment_share_the_pyramid_and_the_augmentation(cfg):
+    """train.images_per_step: prepare_views augments the fragment once and compensates every view's pose, so
+    each view's camera sees the moved points where it saw the original ones (up to the jitter); one view is
+    exactly prepare_sample."""
+    from grip import geometry
+    from model.data import prepare_views
+
+    views, cloud = _two_views_of_one_fragment()
+    c = cfg.replace(point=dataclasses.replace(cfg.point, train_points=None))
+    samples = prepare_views(views, cloud, c, train=True, rng=np.random.default_rng(3))
+    assert samples[0].pyramid is samples[1].pyramid and samples[0].targets and samples[1].targets
+    assert not np.allclose(samples[0].eval_points, cloud, atol=0.01)  # augmented
+    for s, v in zip(samples, views):
+        seen = geometry.transform_points(s.T_camera_from_cloud, s.eval_points)
+        truth = geometry.transform_points(v.T_camera_from_cloud, cloud)
+        assert np.linalg.norm(seen - truth, axis=1).max() <= c.train.aug_jitter * np.sqrt(3) + 1e-5
+    v = views[0]
+    one = prepare_sample(v.rgb, v.depth, cloud, v.K, v.T_camera_from_cloud, c, train=True,
+                         rng=np.random.default_rng(3))  # fmt: skip
+    np.testing.assert_array_equal(one.T_camera_from_cloud, samples[0].T_camera_from_cloud)
+    np.testing.assert_array_equal(one.targets["overlaps"], samples[0].targets["overlaps"])
+
+
+def test_a_multi_image_step_is_the_mean_of_its_single_image_steps(cfg):
+    """Stage1Training with K images of one fragment: the point side runs once, and the losses equal the mean
+    of the K single-image losses."""
+    from model.data import prepare_views
+
+    views, cloud = _two_views_of_one_fragment()
+    samples = prepare_views(views, cloud, cfg, train=True, rng=np.random.default_rng(0))
+    torch.manual_seed(0)
+    wrapper = Stage1Training(Stage1Net(cfg)).eval()
+    singles = [wrapper(torch_inputs(s), target_tensors(s)) for s in samples]
+    inputs = torch_inputs(samples[0])
+    images = torch.cat([torch.from_numpy(s.image[None]) for s in samples])
+    both = wrapper((images, *inputs[1:]), [target_tensors(s) for s in samples])
+    for key in ("loss", "coarse", "fine"):
+        torch.testing.assert_close(both[key], (singles[0][key] + singles[1][key]) / 2)
+    assert abs(float(singles[0]["loss"]) - float(singles[1]["loss"])) > 1e-4  # the two views differ
+
+
+def test_training_with_images_per_step_draws_pairs_of_the_same_fragment(bench, tmp_path):
+    """train.images_per_step 2 on a benchmark whose two train pairs share a fragment: every step trains on
+    both images (log.csv 'images'); the dataset returns the pair asked for first."""
+    import shutil
+
+    from model.data import PairDataset
+
+    own = tmp_path / "bench"
+    shutil.copytree(bench, own)
+    rows = [json.loads(x) for x in (own / "metadata" / "train.jsonl").read_text().splitlines()]
+    rows[1]["cloud"] = rows[0]["cloud"]  # the second image now faces the first fragment (pose not its own)
+    (own / "metadata" / "train.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    config = tmp_path / "k2.yaml"
+    cfg = load_config("configs/tiny.yaml")
+    cfg = cfg.replace(train=dataclasses.replace(cfg.train, images_per_step=2))
+    data = PairDataset(own, "train", cfg, train=True)
+    pair = data[1]
+    assert isinstance(pair, list) and len(pair) == 2 and pair[0].image_path == rows[1]["image"]
+    config.write_text(f"base: {Path('configs/tiny.yaml').resolve()}\ntrain:\n  images_per_step: 2\n")
+    args = ["train", "--config", str(config), "--bench", str(own), "--stage", "1", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "run"), "--max-steps", "2"]) == 0
+    log = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    header, row = log[0].split(","), log[1].split(",")
+    assert row[header.index("images")] == "2"

@@ -311,6 +311,7 @@ class PointDecoder(nn.Module):
     channels: decode([skip_0, ..., skip_{L-2}, coarse (N_c, in_dim)], upsampling) -> (N_0, fine_dim)."""
 
     decode = KPConvFPN.decode
+    idw = False  # KPConvFPN.decode's nearest upsampling (point.upsampling "nearest")
 
     def __init__(self, in_dim: int, widths: tuple[int, ...], fine_dim: int, groups: int = 32):
         super().__init__()

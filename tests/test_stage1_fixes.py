@@ -42,22 +42,12 @@ def test_config_values_are_checked(tmp_path):
         with pytest.raises(GripInputError) as err:
             load_config(path)
         assert err.value.field == field
-    fix = load_config("configs/cpu-e16-fix.yaml")
-    t = fix.transformer
-    assert (t.input_norm, t.pos_mode, t.fine_context_norm, fix.loss.coarse_overlap) == (
-        True,
-        "tokens",
-        True,
-        "min",
-    )
-    old = load_config("configs/cpu-e16.yaml")  # the published weights' design stays the default
-    t = old.transformer
-    assert (t.input_norm, t.pos_mode, t.fine_context_norm, old.loss.coarse_overlap) == (
-        False,
-        "qk",
-        False,
-        "max",
-    )
+    # the fixed design, and the published weights' design that stays the default
+    for name, want in (("cpu-e16-fix", (True, "tokens", True, "min", "idw")),
+                       ("cpu-e16", (False, "qk", False, "max", "nearest"))):  # fmt: skip
+        c = load_config(f"configs/{name}.yaml")
+        t, got = c.transformer, (c.loss.coarse_overlap, c.point.upsampling)
+        assert (t.input_norm, t.pos_mode, t.fine_context_norm, *got) == want
 
 
 def test_input_norm_makes_the_tokens_scale_free(cfg):

@@ -197,7 +197,8 @@ def format_table(stats: dict[str, dict[str, Any]], pairs: int) -> str:
     return "\n".join(lines)
 
 
-def _finite(x: Any) -> Any:
+def finite(x: Any) -> Any:
+    """x, or None for a float that is not finite (JSON has no inf / nan)."""
     return x if not isinstance(x, float) or math.isfinite(x) else None
 
 
@@ -246,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         out = {"source": what, "split": args.split, "pairs": indices, "P": P, "noise": 1.0 / P,
                "seed": cfg.train.seed, "losses": losses,
-               "groups": {g: {k: _finite(v) for k, v in s.items()} for g, s in stats.items()}}  # fmt: skip
+               "groups": {g: {k: finite(v) for k, v in s.items()} for g, s in stats.items()}}  # fmt: skip
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return 0
 

@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tools.grad_coherence import ALL, group_of
+from tools.grad_coherence import ALL, finite, group_of
 
 if TYPE_CHECKING:
     from torch import Tensor
@@ -87,10 +87,6 @@ def format_table(stats: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _finite(x: Any) -> Any:
-    return x if not isinstance(x, float) or math.isfinite(x) else None
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m tools.weight_displacement", description=__doc__.splitlines()[0]
@@ -129,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(only_w0)} parameters only in the init: {only_w0}")
     if args.json:
         out = {"checkpoint": str(args.checkpoint), "step": card.get("step"), "init": source,
-               "groups": {g: {k: _finite(v) for k, v in s.items()} for g, s in stats.items()},
+               "groups": {g: {k: finite(v) for k, v in s.items()} for g, s in stats.items()},
                "only_in_checkpoint": only_w, "only_in_init": only_w0}  # fmt: skip
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return 0

@@ -46,7 +46,12 @@ def kernel_influence(
         [pts, (pts * pts).sum(-1, keepdim=True), torch.ones_like(pts[..., :1])], dim=-1
     )  # (M,H,5)
     k_aug = torch.cat([-2.0 * kernel.T, torch.ones_like(kernel[:, :1]).T, (kernel * kernel).sum(-1)[None]], 0)
-    sq = torch.matmul(p_aug, k_aug)  # (M, H, K)
+    device = q_points.device.type
+    if torch.is_autocast_enabled(device):  # bf16 training: |p|^2 - 2 p.k + |k|^2 cancels, keep it in float32
+        with torch.autocast(device, enabled=False):
+            sq = torch.matmul(p_aug.float(), k_aug.float())
+    else:
+        sq = torch.matmul(p_aug, k_aug)  # (M, H, K)
     w = torch.relu(1.0 - torch.sqrt(torch.clamp(sq, min=1e-12)) * (1.0 / sigma))
     return w.transpose(1, 2)
 

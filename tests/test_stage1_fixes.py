@@ -299,3 +299,18 @@ def test_training_with_images_per_step_draws_pairs_of_the_same_fragment(bench, t
     log = (tmp_path / "run" / "log.csv").read_text().splitlines()
     header, row = log[0].split(","), log[1].split(",")
     assert row[header.index("images")] == "2"
+
+
+def test_kernel_influence_stays_float32_under_bf16_autocast():
+    """The KPConv geometry (|p|^2 - 2 p.k + |k|^2, which cancels) is computed in float32 inside a bf16
+    autocast region: the same influences as without autocast."""
+    from model.kpconv import kernel_influence
+
+    g = torch.Generator().manual_seed(0)
+    q, s = torch.rand(50, 3, generator=g), torch.rand(80, 3, generator=g)
+    nb, kernel = torch.randint(0, 81, (50, 10), generator=g), 0.1 * torch.rand(15, 3, generator=g)
+    ref = kernel_influence(q, s, nb, kernel, 0.1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = kernel_influence(q, s, nb, kernel, 0.1)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, ref)

@@ -275,21 +275,18 @@ class PairDataset:
         pair = self.pairs[index]
         rng = np.random.default_rng([self.seed, self.epoch, index])
         k = self.cfg.train.images_per_step if self.train else 1
-        if k <= 1:
-            rgb, depth, cloud = load_pair_arrays(pair)
-            return prepare_sample(
-                rgb, depth, cloud, pair.K, pair.T_camera_from_cloud, self.cfg, train=self.train, rng=rng,
-                scene=pair.scene, image_path=self._rel(pair.image), cloud_path=self._rel(pair.cloud),
-            )  # fmt: skip
         others = [j for j in self.by_cloud[pair.cloud] if j != index]
         pick = np.random.default_rng([self.seed, self.epoch, index, 1]).permutation(others)[: k - 1]
-        views = []
-        for j in [index, *pick.tolist()]:
-            p = self.pairs[j]
-            views.append(View(p.read_image(), p.read_depth(max_depth=MAX_DEPTH), p.K, p.T_camera_from_cloud,
-                              self._rel(p.image)))  # fmt: skip
-        return prepare_views(views, pair.read_cloud(), self.cfg, train=True, rng=rng, scene=pair.scene,
-                             cloud_path=self._rel(pair.cloud))  # fmt: skip
+        views = [self._view(j) for j in [index, *pick.tolist()]]
+        samples = prepare_views(views, pair.read_cloud(), self.cfg, train=self.train, rng=rng,
+                                scene=pair.scene, cloud_path=self._rel(pair.cloud))  # fmt: skip
+        return samples if k > 1 else samples[0]
+
+    def _view(self, index: int) -> View:
+        p = self.pairs[index]
+        return View(
+            p.read_image(), p.read_depth(max_depth=MAX_DEPTH), p.K, p.T_camera_from_cloud, self._rel(p.image)
+        )
 
 
 def to_numpy_inputs(sample: Sample) -> dict[str, Any]:

@@ -34,8 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     from grip.errors import GripInputError
     from model.config import load_config
     from model.data import MAX_DEPTH, PairDataset, View, prepare_views
-    from model.inference import torch_inputs
-    from model.train import Stage1Training, calibrate, new_stage1, target_tensors
+    from model.train import Stage1Training, calibrate, new_stage1, views_inputs
 
     cfg = load_config(args.config)
     data = PairDataset(args.bench, "train", cfg, train=True)
@@ -57,9 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def step(samples: list) -> float:
         t0 = time.perf_counter()
-        inputs = torch_inputs(samples[0])
-        image = torch.cat([torch.from_numpy(s.image[None]) for s in samples])
-        out = wrapper((image, *inputs[1:]), [target_tensors(s) for s in samples])
+        out = wrapper(*views_inputs(samples))
         opt.zero_grad()
         out["loss"].backward()
         opt.step()

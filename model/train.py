@@ -95,6 +95,16 @@ def target_tensors(sample: Sample, device: torch.device | str = "cpu") -> dict[s
     return t
 
 
+def views_inputs(
+    views: list[Sample], device: torch.device | str = "cpu"
+) -> tuple[tuple[Any, ...], list[dict[str, Tensor]]]:
+    """:class:`Stage1Training`'s arguments for K samples of one fragment (``model.data.prepare_views``):
+    ((images (K, 3, H, W), points, neighbors, subsampling, upsampling), [targets of each view])."""
+    inputs = torch_inputs(views[0], device)
+    image = torch.cat([torch.from_numpy(v.image[None]) for v in views]).to(device)
+    return (image, *inputs[1:]), [target_tensors(v, device) for v in views]
+
+
 # ----------------------------------------------------------------------------- checkpoints
 def save_checkpoint(
     path: Path,
@@ -680,12 +690,8 @@ def train_stage1(
     def step(
         sample: Sample | list[Sample], index: int, epoch: int
     ) -> tuple[dict[str, Tensor], dict[str, Any]]:
-        views = (
-            sample if isinstance(sample, list) else [sample]
-        )  # train.images_per_step: one fragment's views
-        inputs = torch_inputs(views[0], dev)
-        image = torch.cat([torch.from_numpy(v.image[None]) for v in views]).to(dev)
-        out_losses = wrapper((image, *inputs[1:]), [target_tensors(v, dev) for v in views])
+        views = sample if isinstance(sample, list) else [sample]  # K views with train.images_per_step
+        out_losses = wrapper(*views_inputs(views, dev))
         sizes = {"points": len(views[0].pyramid.points[0]), "nodes": len(views[0].pyramid.points[-1]),
                  "gt": sum(len(v.targets["gt_pixel"]) for v in views), "images": len(views)}  # fmt: skip
         return out_losses, sizes

@@ -16,7 +16,7 @@ from model.config import load_config  # noqa: E402
 from model.data import coarse_overlaps_of, prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.train import Stage1Training, target_tensors  # noqa: E402
+from model.train import Stage1Training, target_tensors, views_inputs  # noqa: E402
 from tools.toydata import toy_pair  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
@@ -267,9 +267,7 @@ def test_a_multi_image_step_is_the_mean_of_its_single_image_steps(cfg):
     torch.manual_seed(0)
     wrapper = Stage1Training(Stage1Net(cfg)).eval()
     singles = [wrapper(torch_inputs(s), target_tensors(s)) for s in samples]
-    inputs = torch_inputs(samples[0])
-    images = torch.cat([torch.from_numpy(s.image[None]) for s in samples])
-    both = wrapper((images, *inputs[1:]), [target_tensors(s) for s in samples])
+    both = wrapper(*views_inputs(samples))
     for key in ("loss", "coarse", "fine"):
         torch.testing.assert_close(both[key], (singles[0][key] + singles[1][key]) / 2)
     assert abs(float(singles[0]["loss"]) - float(singles[1]["loss"])) > 1e-4  # the two views differ

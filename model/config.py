@@ -21,6 +21,13 @@ from grip.matching import MatchingConfig
 from grip.pyramid import PyramidConfig
 
 
+def _check_choice(section: str, name: str, value: str, allowed: tuple[str, ...]) -> None:
+    """A clear config error unless ``value`` (of ``section.name``) is one of ``allowed``."""
+    if value not in allowed:
+        raise GripInputError("config", f"{section}.{name} must be one of {', '.join(allowed)}, got {value!r}",
+                             field=name)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class ImageConfig:
     input_height: int = 480
@@ -87,11 +94,7 @@ class PointConfig:
     upsampling: str = "nearest"
 
     def __post_init__(self) -> None:
-        if self.upsampling not in ("nearest", "idw"):
-            raise GripInputError(
-                "config", f"point.upsampling must be nearest or idw, got {self.upsampling!r}",
-                field="upsampling",
-            )  # fmt: skip
+        _check_choice("point", "upsampling", self.upsampling, ("nearest", "idw"))
 
     def pyramid(self) -> PyramidConfig:
         if self.neighbor_limits is None:
@@ -133,11 +136,7 @@ class TransformerConfig:
     fine_context_weight: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.pos_mode not in ("qk", "tokens", "both"):
-            raise GripInputError(
-                "config", f"transformer.pos_mode must be qk, tokens or both, got {self.pos_mode!r}",
-                field="pos_mode",
-            )  # fmt: skip
+        _check_choice("transformer", "pos_mode", self.pos_mode, ("qk", "tokens", "both"))
 
 
 @dataclass(frozen=True)
@@ -178,11 +177,7 @@ class LossConfig:
         return self.aux_depth_weight > 0 or self.aux_normal_weight > 0
 
     def __post_init__(self) -> None:
-        if self.coarse_overlap not in ("max", "min"):
-            raise GripInputError(
-                "config", f"loss.coarse_overlap must be max or min, got {self.coarse_overlap!r}",
-                field="coarse_overlap",
-            )  # fmt: skip
+        _check_choice("loss", "coarse_overlap", self.coarse_overlap, ("max", "min"))
         if self.fine_mode not in ("local", "global", "both"):
             raise GripInputError(
                 "config", f"loss.fine_mode must be local, global or both, got {self.fine_mode!r}",

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     from grip.errors import GripInputError
     from model.config import load_config
-    from model.data import MAX_DEPTH, PairDataset, View, prepare_views
+    from model.data import PairDataset, prepare_views
     from model.train import Stage1Training, calibrate, new_stage1, views_inputs
 
     cfg = load_config(args.config)
@@ -47,13 +47,6 @@ def main(argv: list[str] | None = None) -> int:
     wrapper = Stage1Training(net)
     opt = torch.optim.Adam(net.parameters(), lr=1e-5)
 
-    def views_of(indices: list[int]) -> tuple[list[View], np.ndarray]:
-        pairs = [data.pairs[i] for i in indices]
-        views = [
-            View(q.read_image(), q.read_depth(max_depth=MAX_DEPTH), q.K, q.T_camera_from_cloud) for q in pairs
-        ]
-        return views, pairs[0].read_cloud()
-
     def step(samples: list) -> float:
         t0 = time.perf_counter()
         out = wrapper(*views_inputs(samples))
@@ -65,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     picks = np.unique(np.linspace(0, len(groups) - 1, args.fragments).round().astype(int))
     for n, g in enumerate(picks):
-        views, cloud = views_of(groups[g][: args.k])
+        views, cloud = [data.view(i) for i in groups[g][: args.k]], data.pairs[groups[g][0]].read_cloud()
         rng = np.random.default_rng(n)
         single_prep = single_step = 0.0
         for v in views:

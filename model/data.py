@@ -277,12 +277,13 @@ class PairDataset:
         k = self.cfg.train.images_per_step if self.train else 1
         others = [j for j in self.by_cloud[pair.cloud] if j != index]
         pick = np.random.default_rng([self.seed, self.epoch, index, 1]).permutation(others)[: k - 1]
-        views = [self._view(j) for j in [index, *pick.tolist()]]
+        views = [self.view(j) for j in [index, *pick.tolist()]]
         samples = prepare_views(views, pair.read_cloud(), self.cfg, train=self.train, rng=rng,
                                 scene=pair.scene, cloud_path=self._rel(pair.cloud))  # fmt: skip
         return samples if k > 1 else samples[0]
 
-    def _view(self, index: int) -> View:
+    def view(self, index: int) -> View:
+        """The image side of pair ``index`` (rgb, depth, K, ground truth, image path)."""
         p = self.pairs[index]
         return View(
             p.read_image(), p.read_depth(max_depth=MAX_DEPTH), p.K, p.T_camera_from_cloud, self._rel(p.image)

@@ -62,11 +62,8 @@ class Stage1Training(nn.Module):
         views = t if isinstance(t, list) else [t]
         with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             pcd = self.net.point_features(*inputs[1:])
-        terms = []
-        for k, tk in enumerate(views):
-            with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                f = self.net.image_features(image[k : k + 1], points, pcd)
-            terms.append(self._losses(f, tk))
+            feats = [self.net.image_features(image[k : k + 1], points, pcd) for k in range(len(views))]
+        terms = [self._losses(f, tk) for f, tk in zip(feats, views)]
         return {key: sum(x[key] for x in terms) / len(terms) for key in terms[0]}
 
     def _losses(self, f: Any, t: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -101,8 +98,9 @@ def views_inputs(
     """:class:`Stage1Training`'s arguments for K samples of one fragment (``model.data.prepare_views``):
     ((images (K, 3, H, W), points, neighbors, subsampling, upsampling), [targets of each view])."""
     inputs = torch_inputs(views[0], device)
-    image = torch.cat([torch.from_numpy(v.image[None]) for v in views]).to(device)
-    return (image, *inputs[1:]), [target_tensors(v, device) for v in views]
+    if len(views) > 1:
+        inputs = (torch.cat([torch.from_numpy(v.image[None]) for v in views]).to(device), *inputs[1:])
+    return inputs, [target_tensors(v, device) for v in views]
 
 
 # ----------------------------------------------------------------------------- checkpoints

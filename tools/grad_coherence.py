@@ -159,14 +159,14 @@ def build_net(config: str | None, checkpoint: str | None, bench: str, seed: int 
 
     if config is None and checkpoint is None:
         raise GripInputError("arguments", "give --config, --checkpoint or both", field="config")
+
+    def with_seed(cfg: Any) -> Any:
+        return cfg if seed is None else cfg.replace(train=dataclasses.replace(cfg.train, seed=seed))
+
     if config is None:
         net, cfg, card = load_checkpoint(checkpoint)
-        if seed is not None:
-            cfg = cfg.replace(train=dataclasses.replace(cfg.train, seed=seed))
-        return net, cfg, f"{checkpoint} (step {card.get('step')})"
-    cfg = load_config(config)
-    if seed is not None:
-        cfg = cfg.replace(train=dataclasses.replace(cfg.train, seed=seed))
+        return net, with_seed(cfg), f"{checkpoint} (step {card.get('step')})"
+    cfg = with_seed(load_config(config))
     train_set = PairDataset(bench, "train", cfg, train=True, seed=cfg.train.seed)
     if len(train_set) == 0:
         raise GripInputError(str(bench), "the train split has no pairs", field="train")

@@ -31,7 +31,7 @@ format: $(STAMP)
 	$(BIN)/ruff format . && $(BIN)/ruff check --fix .
 
 demo: $(STAMP)
-	$(BIN)/python -m grip.demo
+	$(BIN)/python -m grip.cli.demo
 
 # The service image (docs/deploy.md): docker/build.sh starts a private engine and bootstraps the base image
 # when needed; docker-test also lints, runs and smoke-tests it (docker/smoke_test.sh, CI runs it too).

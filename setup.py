@@ -1,8 +1,8 @@
 """setuptools hook that puts the default bundle into the built package (all metadata is in pyproject.toml).
 
-``build_py`` copies ``weights/stage2-cpu-small.bundle`` (the files its manifest lists, sha256-checked)
+``build_py`` copies ``weights/default.bundle`` (the files its manifest lists, sha256-checked)
 into the build as the package data ``grip/_default_bundle/``, so a wheel carries it and ``grip register`` /
-``grip serve`` work where the repository is not (grip.bundle.DEFAULT_BUNDLE prefers that copy). The
+``grip serve`` work where the repository is not (grip.runtime.bundle.DEFAULT_BUNDLE prefers that copy). The
 repository keeps the one copy under weights/; editable installs skip the copy and read it there. Building
 without the bundle fails (set GRIP_WHEEL_WITHOUT_BUNDLE=1 for a wheel that needs --bundle / GRIP_BUNDLE).
 """

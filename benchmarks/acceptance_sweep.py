@@ -55,11 +55,12 @@ def recommend(table: list[dict[str, Any]], max_wrong: float) -> dict[str, Any] |
 
 
 def collect(args: argparse.Namespace) -> list[dict[str, Any]]:
-    from grip import metrics, preprocess
-    from grip.benchmark import load_pairs
-    from grip.commands_eval import pair_indices, parse_noise
-    from grip.engine import Registrar
-    from grip.pipeline import perturbed_pose
+    from grip import metrics
+    from grip.data.benchmark import load_pairs
+    from grip.runtime import preprocess
+    from grip.runtime.engine import Registrar
+    from grip.runtime.evaluation import pair_indices, parse_noise
+    from grip.runtime.pipeline import perturbed_pose
 
     registrar = Registrar(args.bundle, intra_op_threads=args.threads)
     noise = parse_noise(args.initial_pose_noise)

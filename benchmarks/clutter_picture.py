@@ -1,4 +1,5 @@
-"""Picture for docs/synth.md: the same rooms and camera poses without and with clutter (grip.synth.clutter).
+"""Picture for docs/synth.md: the same rooms and camera poses without and with clutter
+(grip.data.synth.clutter).
 
     .venv/bin/python benchmarks/clutter_picture.py --out docs/images/synth_clutter.jpg
 
@@ -14,7 +15,7 @@ import argparse
 import cv2
 import numpy as np
 
-from grip.synth.generate import build_scene, render_sequence, sequence_poses
+from grip.data.synth.generate import build_scene, render_sequence, sequence_poses
 
 
 def views(seed: int, index: int, frames: list[int], size: tuple[int, int], level: int) -> list[np.ndarray]:

@@ -1,5 +1,5 @@
-"""What the clutter of grip.synth.clutter adds to the rooms: primitives per room and the share of pixels that
-still see the bare room box (walls, floor, ceiling), at --clutter 0 and 1, along the same camera paths.
+"""What the clutter of grip.data.synth.clutter adds to the rooms: primitives per room and the share of pixels
+that still see the bare room box (walls, floor, ceiling), at --clutter 0 and 1, along the same camera paths.
 
     .venv/bin/python benchmarks/clutter_stats.py [--seed 0] [--scenes 8] [--frames 100]
 
@@ -13,8 +13,8 @@ import argparse
 
 import numpy as np
 
-from grip.synth.generate import build_scene, camera_matrix, sequence_poses
-from grip.synth.render import Renderer, cast
+from grip.data.synth.generate import build_scene, camera_matrix, sequence_poses
+from grip.data.synth.render import Renderer, cast
 
 
 def room_box_share(scene, poses: np.ndarray, size: tuple[int, int] = (64, 48)) -> float:

@@ -1,5 +1,5 @@
 """Tune the matching settings of a stage-1 checkpoint on val: the network runs once per pair, then every
-combination of the given ``grip.matching.MatchingConfig`` values is matched and solved (score-guided
+combination of the given ``grip.runtime.matching.MatchingConfig`` values is matched and solved (score-guided
 PnP-RANSAC, as ``grip eval``) and scored with ``grip.metrics`` (IR, FMR, RR at 10 cm, mean over pairs).
 
     python benchmarks/matching_sweep.py CKPT --bench data/synth-s2 --split val --pairs 24 \\
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grip.matching import MatchingConfig
+from grip.runtime.matching import MatchingConfig
 
 FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
 # pose settings are swept too, as "pnp.NAME" (e.g. pnp.coarse_prior=0,1 pnp.reprojection_error=4,8)

@@ -3,7 +3,7 @@
 A point branch that sees only XYZ can tell places apart only where the surface is not flat. For every
 fragment of the split, the cloud is voxelised to level 0 of the point pyramid (5 cm, the cpu-e16 base voxel);
 a level-0 point is *non-planar* when a neighbour within 12.5 cm has a normal more than 30 deg from its own
-(grip.planarity). Edges, corners, shelves and objects count; a wall, a floor or a table top does not.
+(grip.data.planarity). Edges, corners, shelves and objects count; a wall, a floor or a table top does not.
 
     python benchmarks/planarity.py --bench data/synth-c1 --split train [--max-fragments 200] [--json OUT]
 """
@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from grip import benchmark, io
-from grip.planarity import MAX_ANGLE, RADIUS, nonplanar_mask
-from grip.pyramid import voxel_subsample
+from grip import io
+from grip.data import benchmark
+from grip.data.planarity import MAX_ANGLE, RADIUS, nonplanar_mask
+from grip.runtime.pyramid import voxel_subsample
 
 LEVEL0_VOXEL = 0.05
 

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/splat_picture.py --source synth --out docs/images/splat_example.png
     .venv/bin/python benchmarks/splat_picture.py --source real --out docs/images/splat_example_real.png
 
-The frame (a rendered scene from grip.synth, or a real SUN3D frame from
+The frame (a rendered scene from grip.data.synth, or a real SUN3D frame from
 /work/shared/data/real/sun3d-studyroom) is back-projected to world points, voxel-averaged to about
 ``--gaussians`` primitives with isotropic covariances from the local spacing (σ = 0.4 x the mean
 distance to the 4 nearest primitives) and features = [colour, random Fourier features of the
@@ -37,8 +37,8 @@ REAL_FRAME = Path("/work/shared/data/real/sun3d-studyroom/seq-01/frame-000950")
 
 
 def synth_frame(folder: Path, seed: int) -> Path:
-    """Render one 640x480 synthetic frame (grip.synth) into ``folder``; returns its path stem."""
-    from grip.synth.generate import generate
+    """Render one 640x480 synthetic frame (grip.data.synth) into ``folder``; returns its path stem."""
+    from grip.data.synth.generate import generate
 
     generate(folder, scenes=1, sequences=1, frames=1, size=(640, 480), seed=seed, progress=False)
     return next(folder.glob("*/seq-01/frame-000000.color.png")).with_name("frame-000000")

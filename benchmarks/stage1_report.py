@@ -16,7 +16,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from grip import benchmark, metrics
+from grip import metrics
+from grip.data import benchmark
 
 
 def rooms(bench: str | Path) -> tuple[set[str], set[str]]:

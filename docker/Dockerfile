@@ -31,12 +31,11 @@ RUN --mount=type=secret,id=pip_cert \
 print('\n'.join(p['dependencies'] + p['optional-dependencies']['serve']))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt
 COPY README.md setup.py MANIFEST.in ./
-COPY weights/stage2-cpu-small.bundle ./weights/stage2-cpu-small.bundle
+COPY weights/default.bundle ./weights/default.bundle
 COPY grip ./grip
 COPY model ./model
 COPY export ./export
 COPY service ./service
-COPY tools ./tools
 RUN --mount=type=secret,id=pip_cert \
     if [ -s /run/secrets/pip_cert ]; then export PIP_CERT=/run/secrets/pip_cert; fi; \
     pip wheel --no-deps --wheel-dir /wheels . \
@@ -50,8 +49,8 @@ RUN SP="$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
     && find "$SP" -depth -type d -name tests -exec rm -rf {} + \
     && rm -rf "$SP"/onnx/backend/test/data "$SP"/onnxruntime/capi/libonnxruntime.so.* \
     && pip uninstall -y setuptools pip \
-    && python -c "import grip.engine, grip.client, service.app, onnxruntime, cv2, scipy.spatial" \
-    && python -c "from grip.bundle import DEFAULT_BUNDLE as D, PACKAGED_BUNDLE as P, load_bundle; \
+    && python -c "import grip.runtime.engine, grip.client, service.app, onnxruntime, cv2, scipy.spatial" \
+    && python -c "from grip.runtime.bundle import DEFAULT_BUNDLE as D, PACKAGED_BUNDLE as P, load_bundle; \
 assert D == P, f'the wheel lacks the default bundle: {D}'; load_bundle(D, verify=True)" \
     && if python -c "import torch" 2>/dev/null; then echo "torch must not be in the runtime image" >&2; exit 1; fi
 

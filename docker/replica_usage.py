@@ -2,11 +2,11 @@
 
     python docker/replica_usage.py --url http://127.0.0.1:PORT --container ID [--requests 10]
 
-Sends the SUN3D fixture pair (grip.demo.sun3d_pair) N times in a row (seeds 0..N-1) to a running container
-and prints: wall-clock p50 / max, the server process's CPU seconds per registration (the delta of /metrics
-process_cpu_seconds_total), its RSS (/metrics process_resident_memory_bytes), `docker stats --no-stream`'s
-memory, and the container cgroup's peak memory (cgroup v2 memory.peak or v1 memory.max_usage_in_bytes).
-docs/deploy.md's sizing comes from this. Needs the serve extra (.venv/bin/python).
+Sends the SUN3D fixture pair (grip.data.samples.sun3d_pair) N times in a row (seeds 0..N-1) to a running
+container and prints: wall-clock p50 / max, the server process's CPU seconds per registration (the delta of
+/metrics process_cpu_seconds_total), its RSS (/metrics process_resident_memory_bytes), `docker stats
+--no-stream`'s memory, and the container cgroup's peak memory (cgroup v2 memory.peak or v1
+memory.max_usage_in_bytes). docs/deploy.md's sizing comes from this. Needs the serve extra (.venv/bin/python).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from grip.client import Client
-    from grip.demo import sun3d_pair
+    from grip.data.samples import sun3d_pair
 
     image, cloud, K, _ = sun3d_pair()
     with Client(args.url, timeout=120) as client:

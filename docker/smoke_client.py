@@ -4,9 +4,9 @@
 
 Checks, each failing with a message that names it (exit 1):
 1. /readyz turns 200; /version names the shipped bundle's model sha256;
-2. a real registration (the SUN3D fixture pair of grip.demo.sun3d_pair: frame 936's image against the fused
-   depth of frames 935 and 937) is a 200 with the response schema's fields, finite 4x4 rigid poses, the model
-   sha256 of the bundle; the same request again gives the same pose (seeded, deterministic);
+2. a real registration (the SUN3D fixture pair of grip.data.samples.sun3d_pair: frame 936's image against
+   the fused depth of frames 935 and 937) is a 200 with the response schema's fields, finite 4x4 rigid poses,
+   the model sha256 of the bundle; the same request again gives the same pose (seeded, deterministic);
 3. /metrics counts the registrations; prints the container's RSS (/metrics process_resident_memory_bytes);
 4. SIGTERM (docker kill -s TERM) while a registration is running: that request still completes with a 200
    and a valid body, and the container then exits 0 by itself.
@@ -29,7 +29,7 @@ import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-BUNDLE = ROOT / "weights" / "stage2-cpu-small.bundle"
+BUNDLE = ROOT / "weights" / "default.bundle"
 FIELDS = (
     "success",
     "pose",
@@ -99,7 +99,7 @@ def main() -> int:
     args = parser.parse_args()
 
     from grip.client import Client
-    from grip.demo import sun3d_pair
+    from grip.data.samples import sun3d_pair
 
     sha256 = json.loads((BUNDLE / "manifest.json").read_text())["model"]["sha256"]
     image, cloud, K, _ = sun3d_pair()

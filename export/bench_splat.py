@@ -160,7 +160,7 @@ def _toy_graph(c: int, h: int, w: int, d: int, folder: Path) -> Path:
 
 def _split_times(path: Path, inp: dict[str, np.ndarray], d: int, h: int, w: int, repeat: int, warmup: int,
                  threads: int) -> dict[str, float]:  # fmt: skip
-    from grip.onnx_split import SplitSession
+    from grip.runtime.onnx_split import SplitSession
 
     sess = SplitSession(path, intra_op_num_threads=threads)
     rng = np.random.default_rng(1)

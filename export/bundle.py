@@ -1,7 +1,7 @@
 """``grip export --checkpoint CKPT --out BUNDLE``: a checkpoint (stage 1 or 2) -> an ONNX bundle
-(grip.bundle describes the format; the engine is grip.engine.Registrar).
+(grip.runtime.bundle describes the format; the engine is grip.runtime.engine.Registrar).
 
-The graphs are traced on a toy pair at the model's input size (tools.toydata), checked with
+The graphs are traced on a toy pair at the model's input size (grip.data.toy), checked with
 ``onnx.checker``, and compared with the torch modules on that pair (:func:`parity`: max relative error
 per output, printed and kept in the manifest under ``export_check``).
 """
@@ -21,8 +21,8 @@ import onnx
 import torch
 
 import grip
-from grip.bundle import FORMAT, FORMAT_VERSION, MANIFEST, sha256_file
-from grip.spec import spec_to_json
+from grip.runtime.bundle import FORMAT, FORMAT_VERSION, MANIFEST, sha256_file
+from grip.runtime.spec import spec_to_json
 from model.config import config_to_dict
 from model.data import Sample, inference_spec
 from model.inference import checkpoint_paths, checkpoint_stage, sample_from_arrays, torch_inputs
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
 def example_pair(cfg: Any) -> tuple[Sample, np.ndarray]:
     """(sample, T_camera_from_cloud) of the toy pair the graphs are traced on, at the model input size."""
-    from tools.toydata import toy_pair
+    from grip.data.toy import toy_pair
 
     h, w = cfg.image.input_height, cfg.image.input_width
     rgb, _, cloud, K, T = toy_pair(h, w, seed=0)
@@ -154,8 +154,8 @@ def parity(
     torch module on ``sample`` (stage 2 at T0 = ``T``)."""
     import onnxruntime as ort
 
-    from grip.onnx_split import SplitSession
-    from grip.preprocess import network_feeds
+    from grip.runtime.onnx_split import SplitSession
+    from grip.runtime.preprocess import network_feeds
 
     stage1 = net.stage1 if stage == 2 else net
     inputs = torch_inputs(sample)

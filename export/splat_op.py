@@ -5,7 +5,7 @@ The node: inputs means (N,3), covariances (N,3,3), opacities (N,), features (N,C
 T_camera_from_world (4,4), all of one float type; outputs features (C,H,W), alpha (H,W); attributes
 height, width (required ints), near (0.01), eps2d (0.3), alpha_max (0.99). onnxruntime has no kernel
 for it: the engine splits the graph at the node and runs ``grip.splat.gaussian_splat`` there
-(``grip.onnx_split.SplitSession``).
+(``grip.runtime.onnx_split.SplitSession``).
 """
 
 from __future__ import annotations

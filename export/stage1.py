@@ -1,7 +1,7 @@
 """Stage 1 -> ONNX: image backbone, point backbone, coarse transformer and heads in one graph with dynamic
 point counts per pyramid level (the dynamo exporter).
 
-Inputs (grip.preprocess.network_feeds): ``image`` (1, 3, H, W) float32 in [0, 1]; per level l < L
+Inputs (grip.runtime.preprocess.network_feeds): ``image`` (1, 3, H, W) float32 in [0, 1]; per level l < L
 ``points_l`` (N_l, 3) float32, ``neighbors_l`` (N_l, H_l) int64; per l < L - 1 ``subsampling_l``
 (N_{l+1}, H_l) int64, ``upsampling_l`` (N_l,) int64. Outputs: ``img_feats_c`` (H_c*W_c, C_c),
 ``pcd_feats_c`` (N_c, C_c), ``img_feats_f`` (H_f*W_f, C_f), ``pcd_feats_f`` (N_0, C_f); with ``skips`` (what

@@ -1,6 +1,6 @@
 """Stage 2 -> ONNX: primitive heads -> exactly one ``grip::GaussianSplat`` node -> PAIT -> fusion ->
 decoders, dynamic point counts (the dynamo exporter with export.splat_op's translation). The engine runs
-it with grip.onnx_split.SplitSession (onnxruntime on both sides of the node, the NumPy kernel at it).
+it with grip.runtime.onnx_split.SplitSession (onnxruntime on both sides of the node, the NumPy kernel at it).
 
 Inputs: stage 1's outputs ``img_feats_c``, ``pcd_feats_c``, ``img_feats_f``, ``pcd_feats_f``, ``img_skip_i``,
 ``pcd_skip_l`` (export.stage1 with skips), ``nodes`` (N_c, 3) = the coarsest pyramid level,

@@ -1,9 +1,18 @@
 """GRIP: Gaussian rendering as a cross-modal bridge for image-to-point-cloud registration.
 
-The torch-free core: cameras and SE(3), image / depth / point-cloud I/O, dataset readers, the
-synthetic RGB-D generator, the benchmark builder, metrics, PnP solvers and the NumPy Gaussian
-splatter, the ONNX-bundle engine (``grip.Registrar``, imported on first use). Importing ``grip`` never
-imports torch (a test enforces it).
+Torch-free, one folder per job (DESIGN §2):
+
+- the core, at the top: ``errors``, ``geometry`` (cameras, SE(3)), ``io`` (images, depth, clouds),
+  ``metrics``, ``pnp/`` (PnP solvers), ``splat`` (the NumPy Gaussian splatter), ``viz`` (pictures),
+  ``client`` (the HTTP client);
+- ``data/``: dataset readers, the benchmark builder, the synthetic generator, the toy room;
+- ``runtime/``: preprocessing, the ONNX bundle and engine (``grip.Registrar``, imported on first use),
+  matching, pose, the response JSON;
+- ``cli/``: the ``grip`` command line, the demo, ``grip bench pipeline``;
+- ``loadtest/``: ``grip loadtest``.
+
+Imports go one way: core <- data / runtime <- cli / loadtest. Importing ``grip`` never imports torch (a
+test enforces it).
 """
 
 from typing import Any
@@ -18,11 +27,11 @@ __all__ = ["GripError", "GripInputError", "Registrar", "Registration", "__versio
 def __getattr__(name: str) -> Any:
     """``grip.Registrar`` / ``grip.Registration`` without importing onnxruntime at ``import grip``."""
     if name == "Registrar":
-        from grip.engine import Registrar
+        from grip.runtime.engine import Registrar
 
         return Registrar
     if name == "Registration":
-        from grip.pipeline import Registration
+        from grip.runtime.pipeline import Registration
 
         return Registration
     raise AttributeError(f"module 'grip' has no attribute {name!r}")

@@ -1,7 +1,7 @@
 """Gaussian feature splatting: the NumPy kernel of ``grip::GaussianSplat`` (DESIGN §4).
 
 One definition, three implementations (this module, ``model.splat`` in torch, the ONNX node run by
-``grip.onnx_split``). For primitives i with centre μ_i (N,3), covariance Σ_i (N,3,3), opacity α_i (N,)
+``grip.runtime.onnx_split``). For primitives i with centre μ_i (N,3), covariance Σ_i (N,3,3), opacity α_i (N,)
 and feature f_i (N,C), seen by a pinhole camera K (3,3) at pose ``T_camera_from_world`` (4,4):
 
 - μ_cam = R μ + t,  Σ_cam = R Σ Rᵀ,  J = [[fx/z, s/z, −(fx·x + s·y)/z²], [0, fy/z, −fy·y/z²]]

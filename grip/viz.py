@@ -47,9 +47,10 @@ def draw_registration(
 def draw_response(
     rgb: np.ndarray, response: dict, cloud: np.ndarray | None = None, K: np.ndarray | None = None
 ) -> np.ndarray:
-    """:func:`draw_registration` of a response JSON (grip.response: the bundle's, the checkpoint's or the
-    HTTP service's alike): its correspondences (inliers green, outliers red) and, when a pose was accepted,
-    ``cloud`` projected with it; a caption with the counts (and "no pose" when none was accepted)."""
+    """:func:`draw_registration` of a response JSON (grip.runtime.response: the bundle's, the checkpoint's or
+    the HTTP service's alike): its correspondences (inliers green, outliers red) and, when a pose was
+    accepted, ``cloud`` projected with it; a caption with the counts (and "no pose" when none was
+    accepted)."""
     c = response.get("correspondences") or {"pixels": [], "inlier": []}
     pose = response.get("pose")
     T = None if pose is None else np.asarray(pose["T_camera_from_cloud"], np.float64)

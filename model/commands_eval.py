@@ -1,4 +1,4 @@
-"""``grip eval --checkpoint CKPT ...``: the torch half of grip/commands_eval.py (options and the JSON there),
+"""``grip eval --checkpoint CKPT ...``: the torch half of grip/cli/evaluate.py (options and the JSON there),
 imported only when a checkpoint is given; and ``python -m model.commands_eval OUT.json IN.json...`` to merge
 the JSONs of shards.
 
@@ -15,22 +15,23 @@ import sys
 import time
 from pathlib import Path
 
-from grip.commands_eval import (
+from grip.errors import GripInputError
+from grip.runtime.evaluation import (
     SOLVERS,
     add_t0,
     check_hypotheses,
     hypotheses_used,
     initial_pose_config,
-    pair_indices,
     parse_noise,
     parse_prior_window,
+    parse_scenes,
     primary_t0_inliers,
     prior_window_config,
     report,
+    select_pairs,
     t0_entries_from_pairs,
     t0_pair,
 )
-from grip.errors import GripInputError
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
 
@@ -66,8 +67,8 @@ def run_checkpoint(args: argparse.Namespace) -> int:
                              "checkpoint and --stage 2")  # fmt: skip
     stage1 = net.stage1 if ckpt_stage == 2 else net  # the frozen stage 1 inside a stage-2 model
     dataset = PairDataset(args.bench, args.split, cfg, train=False)
-    n = len(dataset) if args.limit is None else min(args.limit, len(dataset))
-    indices = pair_indices(n, args.shard)
+    scenes = parse_scenes(args.scenes)
+    indices = select_pairs([p.scene for p in dataset.pairs], scenes, args.limit, args.shard)
     method = SOLVERS[args.solver]
     depth_mask = not args.no_depth_mask
     results, init_rmse, t0_entries = [], [], []
@@ -102,7 +103,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
-        "step": card.get("step"), "shard": args.shard,
+        "step": card.get("step"), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:
         add_t0(summary, t0_entries)

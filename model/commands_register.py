@@ -1,8 +1,8 @@
-"""``grip register --checkpoint CKPT ...``: the torch half of grip/commands_register.py (imported only when
+"""``grip register --checkpoint CKPT ...``: the torch half of grip/cli/register.py (imported only when
 a checkpoint is given). The torch model of a checkpoint runs stage 1 and, for a stage-2 checkpoint, stage 2
 at stage 1's pose (or at ``initial_pose``: stage 1's matching and PnP are skipped); preprocessing, matching,
-PnP, the acceptance rule and the response JSON are grip's (grip.preprocess, grip.pipeline, grip.response),
-the very code the ONNX engine runs.
+PnP, the acceptance rule and the response JSON are grip's (grip.runtime.preprocess, grip.runtime.pipeline,
+grip.runtime.response), the very code the ONNX engine runs.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
-from grip.pipeline import Registration, finish
+from grip.runtime.pipeline import Registration, finish
 
 SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
 
@@ -45,9 +45,10 @@ def registration_with_checkpoint(
     hypotheses: int = 1,
 ) -> Registration:
     """Load ``checkpoint`` (stage 1 or 2; or pass ``loaded`` = load_any_checkpoint's result) and register
-    ``rgb`` (H,W,3) uint8 with ``cloud`` (N,3) given ``K`` (3,3) -> a grip.pipeline.Registration (timings
-    without ``decode`` / ``total``, which the caller owns). ``solver``: ransac / weighted / opencv (None: the
-    config's); ``threads``: torch intra-op threads; ``hypotheses``: stage 2's T0 hypotheses (engine)."""
+    ``rgb`` (H,W,3) uint8 with ``cloud`` (N,3) given ``K`` (3,3) -> a grip.runtime.pipeline.Registration
+    (timings without ``decode`` / ``total``, which the caller owns). ``solver``: ransac / weighted / opencv
+    (None: the config's); ``threads``: torch intra-op threads; ``hypotheses``: stage 2's T0 hypotheses
+    (engine)."""
     if threads:
         import torch
 

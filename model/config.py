@@ -17,8 +17,8 @@ from typing import Any
 import yaml
 
 from grip.errors import GripInputError
-from grip.matching import MatchingConfig
-from grip.pyramid import PyramidConfig
+from grip.runtime.matching import MatchingConfig
+from grip.runtime.pyramid import PyramidConfig
 
 
 def _check_choice(section: str, name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -243,7 +243,7 @@ class PnPConfig:
     # explains the refined correspondences better (ours, not the paper's; grip eval --no-t0-hypothesis)
     t0_hypothesis: bool = True
     # stage 2: keep T0 unless the refined pose has more PnP inliers on stage 2's correspondences (ours;
-    # grip.pipeline.keep_initial_pose, grip eval --no-keep-t0)
+    # grip.runtime.pipeline.keep_initial_pose, grip eval --no-keep-t0)
     keep_t0: bool = True
 
 

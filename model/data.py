@@ -1,8 +1,8 @@
 """Benchmark pairs -> network inputs and training targets (NumPy; converted to tensors by the trainer).
 
-One sample = one (image, fragment) pair of ``BENCH/metadata/<split>.jsonl`` (grip.benchmark). The
-inference part (image resize, pyramid, patches) is grip.preprocess, which the ONNX engine runs as well;
-this module adds augmentation, depth and targets:
+One sample = one (image, fragment) pair of ``BENCH/metadata/<split>.jsonl`` (grip.data.benchmark). The
+inference part (image resize, pyramid, patches) is grip.runtime.preprocess, which the ONNX engine runs as
+well; this module adds augmentation, depth and targets:
 
 - the image is resized to the config's input size (cv2 INTER_AREA), K scaled with
   grip.geometry.resize_intrinsics; the sensor depth is sampled (nearest) at the fine-grid cell centres
@@ -11,7 +11,7 @@ this module adds augmentation, depth and targets:
   fragment centroid, translation sigma 5.8 cm per axis, jitter +-2.5 mm; the ground-truth pose is
   compensated) and a random subset of ``point.train_points`` points; evaluation: all points
   (or a seeded random ``point.test_points`` subset);
-- the point pyramid (grip.pyramid), the point patches and image patches (grip.matching).
+- the point pyramid (grip.runtime.pyramid), the point patches and image patches (grip.runtime.matching).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from grip import geometry
-from grip.benchmark import Pair, load_pairs
-from grip.pipeline import reference_scale
-from grip.preprocess import (
+from grip.data.benchmark import Pair, load_pairs
+from grip.runtime.pipeline import reference_scale
+from grip.runtime.preprocess import (
     MAX_DEPTH,
     Prepared,
     depth_masks,
@@ -34,7 +34,7 @@ from grip.preprocess import (
     prepare_points,
     subset,
 )
-from grip.spec import Acceptance, InferenceSpec, PoseSettings
+from grip.runtime.spec import Acceptance, InferenceSpec, PoseSettings
 from model import targets as tg
 from model.config import ModelConfig
 
@@ -54,7 +54,7 @@ __all__ = [
 @dataclass
 class Sample(Prepared):
     """Everything one training / evaluation step needs (NumPy): the inference inputs
-    (:class:`grip.preprocess.Prepared`) plus the sensor depth, the ground truth and the targets."""
+    (:class:`grip.runtime.preprocess.Prepared`) plus the sensor depth, the ground truth and the targets."""
 
     scene: str = ""
     image_path: str = ""
@@ -109,8 +109,8 @@ def prepare_sample(
     cloud_path: str = "",
     with_targets: bool | None = None,
 ) -> Sample:
-    """Build a :class:`Sample` from raw arrays (grip.preprocess for the image, the pyramid and the patches;
-    training subsets and augments the cloud first). ``with_targets`` defaults to ``train``."""
+    """Build a :class:`Sample` from raw arrays (grip.runtime.preprocess for the image, the pyramid and the
+    patches; training subsets and augments the cloud first). ``with_targets`` defaults to ``train``."""
     view = View(rgb, depth, K, T_camera_from_cloud, image_path)
     return prepare_views([view], cloud, cfg, train=train, rng=rng, scene=scene, cloud_path=cloud_path,
                          with_targets=with_targets)[0]  # fmt: skip
@@ -155,9 +155,9 @@ def prepare_views(
 
 
 def inference_spec(cfg: ModelConfig) -> InferenceSpec:
-    """The :class:`grip.spec.InferenceSpec` of a model config (what a bundle's manifest carries). The
+    """The :class:`grip.runtime.spec.InferenceSpec` of a model config (what a bundle's manifest carries). The
     acceptance rule comes from the config's ``extra.acceptance`` ({"min_inliers", "min_inlier_ratio"}),
-    else grip.spec.Acceptance's defaults."""
+    else grip.runtime.spec.Acceptance's defaults."""
     ic, pc, pn = cfg.image, cfg.point, cfg.pnp
     pose = PoseSettings(pn.method, pn.max_iterations, pn.reprojection_error, pn.reference_width,
                         pn.coarse_prior, pn.t0_hypothesis, pn.keep_t0)  # fmt: skip

@@ -1,5 +1,6 @@
-"""Run a stage-1 network on a prepared sample: the torch network -> grip.pipeline (grip.matching ->
-grip.pnp, the very code the ONNX engine runs) -> matches + pose; checkpoint loading."""
+"""Run a stage-1 network on a prepared sample: the torch network -> grip.runtime.pipeline
+(grip.runtime.matching -> grip.pnp, the very code the ONNX engine runs) -> matches + pose; checkpoint
+loading."""
 
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
-from grip import metrics, pipeline, preprocess
+from grip import metrics
 from grip.errors import GripInputError
-from grip.matching import Correspondences
-from grip.pipeline import StageResult, solve_pose
+from grip.runtime import pipeline, preprocess
+from grip.runtime.matching import Correspondences
+from grip.runtime.pipeline import StageResult, solve_pose
 from model.config import ModelConfig, config_from_dict
 from model.data import Sample, inference_spec
 from model.stage1 import Stage1Net
@@ -23,7 +25,7 @@ from model.stage1 import Stage1Net
 __all__ = ["Registration", "StageResult", "solve_pose"]
 
 
-Registration = StageResult  # one stage's matches and pose (grip.pipeline)
+Registration = StageResult  # one stage's matches and pose (grip.runtime.pipeline)
 
 
 def torch_inputs(sample: Sample, device: torch.device | str = "cpu") -> tuple[Any, ...]:
@@ -48,7 +50,7 @@ def original_pixels(uv_input: np.ndarray, sample: Sample, cfg: ModelConfig) -> n
 
 
 def coarse_prior(m: Correspondences, sample: Sample, cfg: ModelConfig, threshold: float) -> np.ndarray | None:
-    """grip.pipeline.coarse_prior of a sample under a model config."""
+    """grip.runtime.pipeline.coarse_prior of a sample under a model config."""
     return pipeline.coarse_prior(m, sample, inference_spec(cfg), threshold)
 
 
@@ -73,7 +75,7 @@ def match_and_solve(
     prior: np.ndarray | None = None,
     T0: np.ndarray | None = None,
 ) -> StageResult:
-    """grip.pipeline.match_and_solve (the engine's matching and PnP) on a sample's features
+    """grip.runtime.pipeline.match_and_solve (the engine's matching and PnP) on a sample's features
     (img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)). ``use_depth_mask`` masks image
     patches / pixels without valid sensor depth (the peers' evaluation protocol; the engine has no depth
     and does not)."""
@@ -199,9 +201,9 @@ def sample_from_arrays(
     source: str = "cloud",
 ) -> Sample:
     """An evaluation :class:`Sample` without ground truth (identity pose, no targets) from an image (H,W,3)
-    uint8, a cloud (N,3) and K (3,3) (grip.preprocess.prepare: the engine's inputs, validated; a cloud that
-    voxel subsampling leaves with fewer than 2 coarse nodes is a GripInputError naming ``source``); without
-    ``depth`` the sensor depth is all invalid (zeros)."""
+    uint8, a cloud (N,3) and K (3,3) (grip.runtime.preprocess.prepare: the engine's inputs, validated; a cloud
+    that voxel subsampling leaves with fewer than 2 coarse nodes is a GripInputError naming ``source``);
+    without ``depth`` the sensor depth is all invalid (zeros)."""
     prep = preprocess.prepare(rgb, cloud, K, inference_spec(cfg), source=source)
     depth = np.zeros(rgb.shape[:2], np.float32) if depth is None else np.asarray(depth, np.float32)
     depth_f, img_mask, _ = preprocess.depth_masks(depth, inference_spec(cfg))

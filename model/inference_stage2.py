@@ -1,5 +1,5 @@
 """Run stage 1 + stage 2 on a prepared sample: frozen stage 1 -> T0 (stage-1 matching + PnP, or a given
-``initial_pose``: stage-1 matching and PnP skipped) -> stage 2 at T0 -> grip.matching on the refined
+``initial_pose``: stage-1 matching and PnP skipped) -> stage 2 at T0 -> grip.runtime.matching on the refined
 features -> the best ``matching.max_correspondences`` (2,048 in the paper config) -> score-guided
 PnP-RANSAC (``pnp.method``, default) or the weighted solver -> final pose. Matching + PnP are
 model.inference.match_and_solve for both stages.
@@ -20,7 +20,7 @@ import torch
 
 from grip import metrics
 from grip.errors import GripInputError
-from grip.pipeline import (
+from grip.runtime.pipeline import (
     check_hypotheses,
     check_initial_pose,
     perturbed_pose,
@@ -52,7 +52,7 @@ class Stage2Registration:
     stage1: Registration | None  # stage 1's matches and pose (None with a given initial pose)
     T_init: np.ndarray | None  # (4, 4) the T0 stage 2 rendered at (None: stage 2 did not run)
     refined: bool  # stage 2 ran
-    # ms (grip.pipeline.TIMING_KEYS): "stage1" (network), "stage1_matching", "stage1_pose" (T0),
+    # ms (grip.runtime.pipeline.TIMING_KEYS): "stage1" (network), "stage1_matching", "stage1_pose" (T0),
     # "stage2" (network, splat inside), "matching", "pose" (final); absent: the step did not run
     timings_ms: dict[str, float | None] = field(default_factory=dict)
     runs: list[Registration] = field(default_factory=list)  # stage 2's result per T0 hypothesis
@@ -72,7 +72,7 @@ def register_sample_stage2(
     """Stage 1 -> T0 -> stage 2 -> matching -> PnP on one sample. With ``initial_pose`` (4, 4)
     ``T_camera_from_cloud`` stage 1's matching and PnP are skipped and stage 2 refines that pose (stage 1's
     network still provides the features stage 2 builds on). ``hypotheses`` k: stage 2 at up to k distinct
-    stage-1 poses, the result with the most inliers kept (grip.pipeline, as the engine)."""
+    stage-1 poses, the result with the most inliers kept (grip.runtime.pipeline, as the engine)."""
     initial_pose = check_initial_pose(initial_pose)
     hypotheses = check_hypotheses(hypotheses)
     spec = inference_spec(cfg)

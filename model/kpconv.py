@@ -1,7 +1,7 @@
 """KPConv-FPN point backbone (rigid kernels), GeoTransformer / 2D3D-MATR style, export-friendly.
 
 All modules are tensor-in / tensor-out with static ranks. Neighbour indices come from
-``grip.pyramid`` and are padded with the support size N (a zero feature row / far point is appended
+``grip.runtime.pyramid`` and are padded with the support size N (a zero feature row / far point is appended
 before gathering, so the padded slots contribute nothing).
 """
 
@@ -257,7 +257,7 @@ class KPConvFPN(nn.Module):
     """Encoder over ``num_stages`` pyramid levels and a nearest-upsampling decoder to level 0.
 
     forward(points, neighbors, subsampling, upsampling) with lists of length L, L, L-1, L-1 (see
-    grip.pyramid) -> (feats_c (N_{L-1}, widths[-1]), feats_f (N_0, fine_dim)).
+    grip.runtime.pyramid) -> (feats_c (N_{L-1}, widths[-1]), feats_f (N_0, fine_dim)).
     """
 
     def __init__(

@@ -4,11 +4,11 @@ coarse transformer.
 ``Stage1Net.forward`` is tensor-in / tensor-out with static ranks (exportable):
 
     image (1, 3, H, W) float in [0, 1], points / neighbors / subsampling / upsampling (lists from
-    grip.pyramid, as int64 / float32 tensors)
+    grip.runtime.pyramid, as int64 / float32 tensors)
     -> img_feats_c (H_c*W_c, C_c), pcd_feats_c (N_c, C_c), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f)
 
 all L2-normalised along the channel axis, grids row-major. Ground truth never enters it; the
-data-dependent selection (mutual top-k, patches, RANSAC) lives in grip.matching / grip.pnp.
+data-dependent selection (mutual top-k, patches, RANSAC) lives in grip.runtime.matching / grip.pnp.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ Given the frozen stage 1's features and an initial pose ``T_camera_from_cloud`` 
 
 ``Stage2Net.forward`` is tensor-in / tensor-out with static ranks (the ONNX export has exactly one
 ``grip::GaussianSplat`` node); ground truth never enters it, T0 is an input. Matching and PnP stay in
-``grip.matching`` / ``grip.pnp`` (see model.inference_stage2).
+``grip.runtime.matching`` / ``grip.pnp`` (see model.inference_stage2).
 """
 
 from __future__ import annotations
@@ -389,7 +389,8 @@ class Stage2Net(nn.Module):
         pcd_feats_c (N_c, Ĉ), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f) (used only without the
         hierarchical decoder), img_skips [(1, C_l, H_l, W_l)] for the image levels below the coarse one,
         pcd_skips [(N_l, C_l)] for the point levels below the coarse one, nodes (N_c, 3), upsampling as in
-        grip.pyramid, points_f (N_0, 3) the fine points (read with ``stage2.point_t0_features`` only)."""
+        grip.runtime.pyramid, points_f (N_0, 3) the fine points (read with ``stage2.point_t0_features``
+        only)."""
         sc, h, w = self.stage2_config, self.height, self.width
         prims = self.heads(pcd_feats_c, nodes)
         rendered, alpha, visible = render_primitives(prims, K_c, T_camera_from_cloud, h, w, sc)

@@ -4,7 +4,7 @@ Grids: the fine grid (H_f, W_f) and the coarse grid (H_c, W_c) are the model-inp
 their strides; ``K_f`` is the fine-grid intrinsics (DESIGN §3 convention), ``depth_f`` the sensor depth
 sampled at the fine-grid cell centres (nearest), 0 = invalid. Pixel thresholds are in fine-grid pixels.
 
-- fine ground truth: mutual nearest neighbours (grip.gt, PROTOCOL §2) between the back-projected fine
+- fine ground truth: mutual nearest neighbours (grip.data.gt, PROTOCOL §2) between the back-projected fine
   pixels and the level-0 points moved by the ground-truth pose;
 - coarse overlaps (M, N_c), **ours**: the larger of the image-side and point-side overlap fractions
   (see :func:`coarse_overlaps`; each level-0 point belongs to its nearest node);
@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from grip import geometry
-from grip.gt import gt_correspondences
+from grip.data.gt import gt_correspondences
 
 
 @dataclass

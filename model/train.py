@@ -32,7 +32,7 @@ from torch import Tensor, nn
 
 from grip import metrics
 from grip.errors import GripInputError
-from grip.pyramid import calibrate_neighbor_limits
+from grip.runtime.pyramid import calibrate_neighbor_limits
 from model import losses
 from model.config import ModelConfig, TrainConfig, config_from_dict, config_to_dict
 from model.data import PairDataset, Sample, coarse_overlaps_of, load_pair_arrays, subset
@@ -160,7 +160,7 @@ def calibrate(cfg: ModelConfig, dataset: PairDataset) -> ModelConfig:
     n = min(len(dataset), cfg.train.calibration_clouds)
     for i in np.linspace(0, len(dataset) - 1, n).astype(int):
         clouds.append(subset(load_pair_arrays(dataset.pairs[int(i)])[2], cfg.point.train_points, rng))
-    from grip.pyramid import PyramidConfig
+    from grip.runtime.pyramid import PyramidConfig
 
     pc = cfg.point
     pcfg = PyramidConfig(pc.num_stages, pc.base_voxel, pc.radius_factor, (1,) * pc.num_stages, pc.max_points)

@@ -23,9 +23,9 @@ from starlette.formparsers import MultiPartException
 from starlette.requests import ClientDisconnect
 
 import grip
-from grip.bundle import FORMAT_VERSION
 from grip.errors import GripInputError
-from grip.response import registration_json
+from grip.runtime.bundle import FORMAT_VERSION
+from grip.runtime.response import registration_json
 from service import inputs
 from service.errors import (
     ApiError,

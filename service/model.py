@@ -10,8 +10,8 @@ from typing import Literal
 
 import numpy as np
 
-from grip.engine import Registrar
 from grip.errors import GripError
+from grip.runtime.engine import Registrar
 from service.errors import scrub
 
 LOG = logging.getLogger("grip.service")

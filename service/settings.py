@@ -9,7 +9,7 @@ from typing import Literal
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from grip.bundle import DEFAULT_BUNDLE
+from grip.runtime.bundle import DEFAULT_BUNDLE
 
 
 class Settings(BaseSettings):

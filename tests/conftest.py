@@ -47,8 +47,8 @@ def cfg():
 @pytest.fixture(scope="module")
 def sample(cfg):
     """A training sample (with targets) of toy pair 0 at 128x160 under the tiny config."""
+    from grip.data.toy import toy_pair
     from model.data import prepare_sample
-    from tools.toydata import toy_pair
 
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
     return prepare_sample(rgb, depth, cloud, K, T, cfg, train=True, rng=np.random.default_rng(0))
@@ -79,8 +79,8 @@ def assert_overfits():
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """A toy benchmark (tools.toydata) with 2 train, 1 val and 2 test pairs at 128x160."""
-    from tools.toydata import write_toy_bench
+    """A toy benchmark (grip.data.toy) with 2 train, 1 val and 2 test pairs at 128x160."""
+    from grip.data.toy import write_toy_bench
 
     return write_toy_bench(tmp_path_factory.mktemp("bench"), {"train": 2, "val": 1, "test": 2}, 128, 160)
 
@@ -107,8 +107,8 @@ def checkpoints(tmp_path_factory, cfg):
 
 @pytest.fixture(scope="module")
 def pair(bench):
-    """The first test pair of :func:`bench` (a grip.benchmark.Pair)."""
-    from grip.benchmark import load_pairs
+    """The first test pair of :func:`bench` (a grip.data.benchmark.Pair)."""
+    from grip.data.benchmark import load_pairs
 
     return load_pairs(bench, "test")[0]
 

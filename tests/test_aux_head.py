@@ -83,11 +83,11 @@ def test_aux_losses_are_zero_for_the_truth_and_ignore_pixels_without_depth():
 def test_the_head_trains_the_image_branch_and_stays_out_of_forward(aux_cfg, cfg):
     import torch
 
+    from grip.data.toy import toy_pair
     from model.data import prepare_sample
     from model.inference import torch_inputs
     from model.stage1 import Stage1Net
     from model.train import Stage1Training, target_tensors
-    from tools.toydata import toy_pair
 
     torch.manual_seed(0)
     rgb, depth, cloud, K_toy, T = toy_pair(128, 160, seed=0)

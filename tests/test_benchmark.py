@@ -10,8 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from grip import benchmark, datasets, fusion, geometry, io
+from grip import geometry, io
 from grip.cli import main as cli_main
+from grip.data import benchmark, datasets, fusion
 from grip.errors import GripInputError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "real"

@@ -28,7 +28,7 @@ def test_importing_grip_does_not_import_torch():
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
     assert f"imported {len(mods)}" in res.stdout  # every module imported (none exited early)
-    assert "service.app" in mods and "grip.engine" in mods
+    assert "service.app" in mods and "grip.runtime.engine" in mods
 
 
 def test_no_torch_import_statements_in_core():

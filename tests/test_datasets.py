@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from grip import datasets, geometry, io
+from grip import geometry, io
+from grip.data import datasets
 from grip.errors import GripInputError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "real"

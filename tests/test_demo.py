@@ -3,7 +3,7 @@ two registrations over HTTP (synthetic and SUN3D), their pictures, the service s
 
 import json
 
-from grip import demo
+from grip.cli import demo
 
 
 def test_demo_builds_preview_and_benchmark(tmp_path, capsys):

@@ -215,7 +215,7 @@ def test_dockerfile_healthcheck_env_and_bundle():
     # build checks that the installed grip resolves to its packaged copy, and GRIP_BUNDLE stays an override
     assert "GRIP_BUNDLE" not in settings
     copies = [a.split() for w, a in INSTRUCTIONS if w == "COPY"]
-    assert ["weights/stage2-cpu-small.bundle", "./weights/stage2-cpu-small.bundle"] in copies
+    assert ["weights/default.bundle", "./weights/default.bundle"] in copies
     assert any("setup.py" in c for c in copies)
     assert any(
         "assert D == P" in a and "load_bundle(D, verify=True)" in a for w, a in INSTRUCTIONS if w == "RUN"

@@ -22,12 +22,12 @@ pytest.importorskip("onnxscript")
 
 import onnx  # noqa: E402
 
-from grip.benchmark import load_pairs  # noqa: E402
 from grip.cli import main  # noqa: E402
+from grip.data.benchmark import load_pairs  # noqa: E402
 from grip.errors import GripInputError  # noqa: E402
-from grip.pipeline import StageResult, accept  # noqa: E402
-from grip.response import registration_json  # noqa: E402
-from grip.spec import Acceptance  # noqa: E402
+from grip.runtime.pipeline import StageResult, accept  # noqa: E402
+from grip.runtime.response import registration_json  # noqa: E402
+from grip.runtime.spec import Acceptance  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,15 +44,15 @@ def bundles(checkpoints, tmp_path_factory):
 
 
 def _registrar(path):
-    from grip.engine import Registrar
+    from grip.runtime.engine import Registrar
 
     return Registrar(path, intra_op_threads=1)
 
 
 # ----------------------------------------------------------------------------- export
 def test_stage2_bundle_manifest_files_and_graphs(bundles, checkpoints, cfg):
-    from grip.bundle import load_bundle, sha256_file
-    from grip.spec import spec_to_json
+    from grip.runtime.bundle import load_bundle, sha256_file
+    from grip.runtime.spec import spec_to_json
     from model.data import inference_spec
 
     manifest, path = bundles["stage2"]
@@ -90,8 +90,8 @@ def test_stage1_checkpoint_exports_a_stage1_only_bundle(bundles, pair):
 
 
 def _another_sample(cfg):
+    from grip.data.toy import toy_pair
     from model.inference import sample_from_arrays
-    from tools.toydata import toy_pair
 
     rgb, _, cloud, K, T = toy_pair(128, 160, seed=5)
     return sample_from_arrays(rgb, cloud[::2], K, cfg), T
@@ -202,7 +202,7 @@ def test_eval_bundle_equals_eval_checkpoint(bundles, checkpoints, bench, tmp_pat
         assert abs((a["mean"][key] or 0.0) - (b["mean"][key] or 0.0)) <= 0.5
     assert [p["num_correspondences"] for p in a["pairs"]] == [p["num_correspondences"] for p in b["pairs"]]
     assert a["config"]["stage"] == 2 and a["config"]["bundle"] == str(bundles["stage2"][1])
-    # T0 beside stage 2 (grip.commands_eval.add_t0) on both paths: the same T0 from the same stage 1
+    # T0 beside stage 2 (grip.runtime.evaluation.add_t0) on both paths: the same T0 from the same stage 1
     assert set(a["T0"]) == set(b["T0"]) == {"mean", "scenes", "rr_curve"}
     assert a["T0"]["mean"]["RR"] == b["T0"]["mean"]["RR"] and a["T0"]["rr_curve"] == b["T0"]["rr_curve"]
     assert [p["T0"]["registered"] for p in a["pairs"]] == [p["T0"]["registered"] for p in b["pairs"]]
@@ -223,6 +223,45 @@ def test_eval_bundle_equals_eval_checkpoint(bundles, checkpoints, bench, tmp_pat
     assert cfg_noise["source"] == "ground_truth_noise" and cfg_noise["registered_percent"] == 100.0
     assert noisy_json["T0"]["mean"]["RR"] == 100.0  # RR(T0) is the share of registered initial poses
     assert main(["eval", "--bundle", str(bundles["stage1"][1]), "--bench", str(bench), "--stage", "2"]) == 2
+    # --scenes: both paths evaluate the same pairs of the named scene only; an unknown scene is a clear error
+    for kind, src in (("bundle", bundles["stage1"][1]), ("checkpoint", checkpoints["stage1"])):
+        only = tmp_path / f"only-{kind}.json"
+        args = [
+            "eval",
+            f"--{kind}",
+            str(src),
+            "--bench",
+            str(bench),
+            "--scenes",
+            "toy-b",
+            "--json",
+            str(only),
+        ]
+        assert main(args) == 0
+        got = json.loads(only.read_text())
+        assert [p["scene"] for p in got["pairs"]] == ["toy-b"] and got["config"]["scenes"] == ["toy-b"]
+    capsys.readouterr()
+    assert (
+        main(["eval", "--bundle", str(bundles["stage1"][1]), "--bench", str(bench), "--scenes", "nope"]) == 2
+    )
+    assert "--scenes" in capsys.readouterr().err
+
+
+def test_select_pairs_filters_scenes_then_limits_then_shards():
+    from grip.errors import GripInputError
+    from grip.runtime.evaluation import parse_scenes, select_pairs
+
+    scenes = ["a", "b", "a", "c", "b", "a", "b"]
+    assert select_pairs(scenes, None, None, None) == list(range(7))
+    assert select_pairs(scenes, ["b"], None, None) == [1, 4, 6]
+    assert select_pairs(scenes, ["a", "b"], 4, None) == [0, 1, 2, 4]
+    assert select_pairs(scenes, ["a", "b"], None, "1/2") == [1, 4, 6]  # over the filtered list
+    assert select_pairs(scenes, None, 3, "0/2") == [0, 2]
+    assert parse_scenes(" a, b ,") == ["a", "b"] and parse_scenes(None) is None
+    with pytest.raises(GripInputError, match="no pairs of"):
+        select_pairs(scenes, ["d"], None, None)
+    with pytest.raises(GripInputError):
+        parse_scenes(" , ")
 
 
 # ----------------------------------------------------------------------------- the Registrar
@@ -262,7 +301,7 @@ def _edit_manifest(path: Path, **changes) -> None:
 
 
 def test_registrar_errors_name_the_file_and_field(bundles, tmp_path):
-    from grip.bundle import sha256_file
+    from grip.runtime.bundle import sha256_file
 
     src = bundles["stage2"][1]
     with pytest.raises(GripInputError, match="bundle folder not found"):
@@ -318,7 +357,7 @@ def test_registrar_rejects_bad_inputs(bundles, pair):
 
 # ----------------------------------------------------------------------------- success
 def _result(n: int, inliers: int, pose: bool = True) -> StageResult:
-    from grip.matching import Correspondences
+    from grip.runtime.matching import Correspondences
 
     e = np.zeros(n, np.int64)
     m = Correspondences(e, e, np.zeros(n, np.float32), e[:0], e[:0], np.zeros(0, np.float32))
@@ -340,7 +379,7 @@ def test_acceptance_rule_needs_inlier_count_and_share():
 
 
 def test_a_rejected_pose_is_not_reported(bundles, pair):
-    from grip.pipeline import finish
+    from grip.runtime.pipeline import finish
 
     reg = finish(_result(141, 9), None, np.eye(4), True, Acceptance(), {}, {"name": "x"})
     out = registration_json(reg)

@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from grip import pipeline
 from grip.geometry import K_7SCENES, axis_angle_to_matrix, make_pose
 from grip.pnp import pose_distance, pose_hypotheses, pose_inliers, solve_pnp
 from grip.pnp.bench import synthetic_correspondences
+from grip.runtime import pipeline
 
 K = K_7SCENES
 
@@ -97,7 +97,7 @@ def test_near_duplicate_modes_are_merged():
 # ----------------------------------------------------------------------------- the engine
 @pytest.fixture(scope="module")
 def registrar():
-    from grip.engine import Registrar
+    from grip.runtime.engine import Registrar
 
     return Registrar(intra_op_threads=1)  # the shipped bundle (torch-free)
 
@@ -105,7 +105,7 @@ def registrar():
 @pytest.fixture(scope="module")
 def sun3d():
     from grip import io
-    from grip.demo import sun3d_pair
+    from grip.data.samples import sun3d_pair
 
     image, cloud, K_s, T = sun3d_pair()
     return io.read_image(image), cloud[::4], K_s, T
@@ -130,9 +130,9 @@ def _spy_stage2(monkeypatch, registrar) -> list[np.ndarray]:
 def test_one_hypothesis_is_the_default_and_the_single_t0_pipeline(registrar, sun3d, monkeypatch):
     """hypotheses=1 (the default): stage 2 once, at stage 1's pose, and exactly the result of stage 1 ->
     stage 2 at T0 -> matching -> PnP -> keep_t0 done by hand."""
-    from grip import preprocess
-    from grip.engine import FEATURES
-    from grip.response import registration_json
+    from grip.runtime import preprocess
+    from grip.runtime.engine import FEATURES
+    from grip.runtime.response import registration_json
 
     rgb, cloud, K_s, _ = sun3d
     calls = _spy_stage2(monkeypatch, registrar)
@@ -155,7 +155,7 @@ def test_one_hypothesis_is_the_default_and_the_single_t0_pipeline(registrar, sun
 
 def test_k_hypotheses_run_stage2_k_times_and_report_the_best_supported(registrar, sun3d, monkeypatch):
     rgb, cloud, K_s, T = sun3d
-    from grip import engine
+    from grip.runtime import engine
 
     T0s = [T, make_pose(axis_angle_to_matrix(np.radians(20.0) * np.array([0, 1.0, 0])), [0.3, 0, 0]) @ T,
            make_pose(np.eye(3), [0.0, 0.0, 0.5]) @ T]  # fmt: skip
@@ -180,7 +180,7 @@ def test_k_hypotheses_run_stage2_k_times_and_report_the_best_supported(registrar
     assert t["pose"] == pytest.approx(sum(r.pose_ms for r in reg.runs))
     assert t["matching"] == pytest.approx(sum(r.match_ms for r in reg.runs))
     assert t["stage1_pose"] >= 1.0  # the hypotheses' PnP counts as stage 1's pose time
-    from grip.response import registration_json
+    from grip.runtime.response import registration_json
 
     body = registration_json(reg)["stage2"]
     assert body["hypotheses"] == 3 and body["chosen_hypothesis"] == reg.chosen_hypothesis
@@ -198,8 +198,8 @@ def test_choice_is_by_inlier_support_with_ties_to_the_first():
 
 def test_real_hypotheses_with_the_shipped_model(registrar, sun3d, monkeypatch):
     """No patching: up to 3 distinct modes of stage 1's correspondences, stage 2 once per mode."""
-    from grip import preprocess
     from grip.pnp import pose_distance
+    from grip.runtime import preprocess
 
     rgb, cloud, K_s, _ = sun3d
     calls = _spy_stage2(monkeypatch, registrar)
@@ -228,7 +228,7 @@ def test_bad_hypotheses_are_refused_naming_the_field(registrar, sun3d, bad):
 
 def test_register_cli_hypotheses(sun3d, tmp_path, capsys):
     from grip.cli import main
-    from grip.demo import sun3d_pair
+    from grip.data.samples import sun3d_pair
 
     image, _, K_s, _ = sun3d_pair()
     cloud = tmp_path / "cloud.npy"
@@ -261,8 +261,8 @@ def iter_refine(results):
 
 
 def test_eval_hypotheses_option(bench, tmp_path):
-    from grip.bundle import DEFAULT_BUNDLE
     from grip.cli import main
+    from grip.runtime.bundle import DEFAULT_BUNDLE
 
     out = tmp_path / "eval.json"
     args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1"]

@@ -1,8 +1,9 @@
 """The package layering of DESIGN §2, checked on the source: ``grip/`` never imports ``model/``, ``export/``,
 ``service/`` or ``tools/`` at module level; the only places it reaches up (lazily, inside a function) are the
-documented CLI ones; the trainer's modules import no CLI command module (no command <-> trainer cycle);
-and ``grip``'s CLI reports a missing third-party package by name but never hides a missing module of the
-project's own."""
+documented CLI ones; inside ``grip/`` imports go one way (core <- data / runtime <- cli / loadtest) and no
+project module takes part in an import cycle; ``tools`` is not an installed package; the trainer's modules
+import no CLI command module; and ``grip``'s CLI reports a missing third-party package by name but never
+hides a missing module of the project's own."""
 
 from __future__ import annotations
 
@@ -21,10 +22,10 @@ UPPER = ("model", "export", "service", "tools")  # the packages above grip/
 # file -> the upper packages it may import inside a function (DESIGN §2: train / export / serve, and eval /
 # register with --checkpoint; `grip bench pipeline` times the same pipeline in torch eager beside the bundle)
 LAZY_REACH_UPS = {
-    "grip/commands_eval.py": {"model"},
-    "grip/commands_register.py": {"model"},
-    "grip/commands_serve.py": {"service"},
-    "grip/bench_pipeline.py": {"model"},
+    "grip/cli/evaluate.py": {"model"},
+    "grip/cli/register.py": {"model"},
+    "grip/cli/serve.py": {"service"},
+    "grip/cli/bench_pipeline.py": {"model"},
 }
 # CLI commands whose module lives above grip/ (grip.cli imports it only when the command runs)
 UPPER_COMMANDS = {("train",), ("export",), ("bench", "splat")}
@@ -147,6 +148,130 @@ def test_no_model_module_imports_a_cli_command_module():
         if name.startswith("model.commands_")
     ]
     assert not hits, hits
+
+
+# ----------------------------------------------------------------------------- grip's folders, cycles
+# grip/'s layers (DESIGN §2): what a module of each may import from grip (all imports, lazy ones too)
+LAYERS = {
+    "core": {"core"},
+    "data": {"core", "data"},
+    "runtime": {"core", "runtime"},
+    "cli": {"core", "data", "runtime", "cli", "loadtest"},
+    "loadtest": {"core", "data", "loadtest"},
+}
+FACADES = {"grip", "grip.__main__", "grip.cli.__main__"}  # the package root (grip.Registrar) and `python -m`
+PROJECT = ("grip", "model", "export", "service", "tools")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _project_modules() -> dict[str, Path]:
+    files = [p for top in PROJECT for p in sorted((ROOT / top).rglob("*.py"))]
+    return {_module_name(p): p for p in files}
+
+
+def _resolve(name: str, node_names: list[str], modules: dict[str, Path]) -> list[str]:
+    """The project modules one import statement names: ``from P import x`` is P.x when that is a module."""
+    subs = [f"{name}.{n}" for n in node_names if f"{name}.{n}" in modules]
+    return subs or ([name] if name in modules else [])
+
+
+def _graph(modules: dict[str, Path]) -> dict[str, set[str]]:
+    """module -> the project modules it imports (module level and inside functions; the implicit import of a
+    parent package is not an edge)."""
+    graph: dict[str, set[str]] = {}
+    for mod, path in modules.items():
+        edges: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    edges.update(_resolve(alias.name, [], modules))
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                edges.update(_resolve(node.module, [a.name for a in node.names], modules))
+        graph[mod] = edges - {mod}
+    return graph
+
+
+def _layer(mod: str) -> str:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 2 and parts[1] in LAYERS else "core"
+
+
+def test_grip_imports_go_one_way_between_its_folders():
+    modules = _project_modules()
+    graph = _graph(modules)
+    hits = [
+        f"{mod} ({_layer(mod)}) imports {dep} ({_layer(dep)})"
+        for mod, deps in sorted(graph.items())
+        if mod.split(".")[0] == "grip" and mod not in FACADES
+        for dep in sorted(deps)
+        if dep.split(".")[0] == "grip" and dep not in FACADES and _layer(dep) not in LAYERS[_layer(mod)]
+    ]
+    assert not hits, (
+        "imports against grip/'s layering (core <- data / runtime <- cli / loadtest):\n" + "\n".join(hits)
+    )
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycle_in_the_project():
+    graph = {m: d - FACADES for m, d in _graph(_project_modules()).items() if m not in FACADES}
+    cycles = _cycles(graph)
+    assert not cycles, "modules that import each other (directly or around a loop):\n" + "\n".join(
+        " <-> ".join(c) for c in cycles
+    )
+
+
+def test_the_cycle_finder_finds_a_loop_and_only_a_loop():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set(), "c": {"b"}}) == []
+
+
+def test_tools_is_not_an_installed_package():
+    import tomllib
+
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    from setuptools import find_packages
+
+    installed = find_packages(str(ROOT), include=find["include"])
+    assert "tools" not in installed and "grip.data" in installed and "grip.runtime" in installed, installed
+    assert {p.split(".")[0] for p in installed} == {"grip", "model", "export", "service"}
 
 
 # ----------------------------------------------------------------------------- missing packages

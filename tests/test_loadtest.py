@@ -1,4 +1,4 @@
-"""``grip loadtest`` (grip.loadtest, grip.loadtest_runner, grip.loadtest_plot).
+"""``grip loadtest`` (grip.loadtest.command, grip.loadtest.runner, grip.loadtest.plot).
 
 Pure functions: percentiles against NumPy, least squares against polyfit, the Prometheus text parser
 against prometheus-client's own on the service's scrapes, the stage means of two scrapes, the per-level and
@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grip import loadtest
 from grip.cli import main
 from grip.errors import GripInputError
-from grip.loadtest import Outcome
+from grip.loadtest import stats as loadtest
+from grip.loadtest.stats import Outcome
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -326,8 +326,8 @@ def test_without_the_serve_extra_the_command_says_so(tmp_path):
 # ----------------------------------------------------------------------------- payloads
 def test_payloads_are_complete_multipart_bodies(bench):
     pytest.importorskip("httpx")
-    from grip.benchmark import load_pairs
-    from grip.loadtest_runner import bench_pairs, build_payloads
+    from grip.data.benchmark import load_pairs
+    from grip.loadtest.runner import bench_pairs, build_payloads
 
     payloads = build_payloads(["synth"], [f"{bench}:test:1"], correspondences=False)
     first = load_pairs(bench, "test")[0]
@@ -356,7 +356,7 @@ def server(tmp_path_factory):
     pytest.importorskip("fastapi")
     from test_service_support import Server
 
-    from grip.bundle import DEFAULT_BUNDLE
+    from grip.runtime.bundle import DEFAULT_BUNDLE
 
     if not (DEFAULT_BUNDLE / "manifest.json").is_file():
         pytest.skip(f"no shipped bundle at {DEFAULT_BUNDLE}")
@@ -454,7 +454,7 @@ def test_a_real_scrape_parses_like_prometheus_client(server):
     """A scrape after a registration (the stage histograms filled)."""
     import httpx
 
-    from grip.loadtest_runner import encode_payload, sun3d_pairs
+    from grip.loadtest.runner import encode_payload, sun3d_pairs
 
     name, image, cloud, K = sun3d_pairs()[0]
     payload = encode_payload(name, image, cloud, K, {"seed": 0})

@@ -1,8 +1,8 @@
-"""grip.matching on hand-made cases."""
+"""grip.runtime.matching on hand-made cases."""
 
 import numpy as np
 
-from grip.matching import (
+from grip.runtime.matching import (
     MatchingConfig,
     coarse_matching,
     fine_matching,

@@ -1,4 +1,4 @@
-"""grip.metrics (PROTOCOL §3) and grip.gt (PROTOCOL §2) on hand-computed cases."""
+"""grip.metrics (PROTOCOL §3) and grip.data.gt (PROTOCOL §2) on hand-computed cases."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from grip import geometry, gt, metrics
+from grip import geometry, metrics
+from grip.data import gt
 from grip.errors import GripInputError
 
 T_OTHER = geometry.make_pose(geometry.axis_angle_to_matrix([0.2, -0.4, 0.1]), [0.5, -1.0, 2.0])

@@ -358,7 +358,7 @@ def test_ransac_alias_and_default_iterations():
 
 
 def test_poselib_missing_gives_clear_error(monkeypatch):
-    import grip.pnp as pnp
+    import grip.pnp.solve as pnp
 
     monkeypatch.setattr(pnp, "poselib_available", lambda: False)
     X, uv, s = _base()

@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from grip.pyramid import radius_neighbors  # noqa: E402
+from grip.runtime.pyramid import radius_neighbors  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.kpconv import GEOMETRY_DIM, local_geometry, local_geometry_reference  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402

@@ -1,6 +1,7 @@
 """Stage 2's T0 window (ours, issue 16): with ``matching.prior_radius_c / _f`` stage 2 matches only patch /
-node and pixel / point pairs near T0's projections (grip.matching.PriorWindow, grip.pipeline.prior_window).
-Torch-free: hand-made features, the pipeline on the toy pair with the shipped bundle."""
+node and pixel / point pairs near T0's projections (grip.runtime.matching.PriorWindow,
+grip.runtime.pipeline.prior_window). Torch-free: hand-made features, the pipeline on the toy pair with the
+shipped bundle."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from grip import pipeline
-from grip.bundle import DEFAULT_BUNDLE
-from grip.matching import (
+from grip.runtime import pipeline
+from grip.runtime.bundle import DEFAULT_BUNDLE
+from grip.runtime.matching import (
     MatchingConfig,
     PriorWindow,
     coarse_matching,
@@ -21,7 +22,7 @@ from grip.matching import (
     match,
     within,
 )
-from grip.spec import spec_from_json, spec_to_json
+from grip.runtime.spec import spec_from_json, spec_to_json
 
 
 def _unit(x):
@@ -102,9 +103,9 @@ def test_spec_writes_the_radii_only_when_set():
 
 @pytest.fixture(scope="module")
 def toy_prepared():
-    from grip import preprocess
-    from grip.engine import Registrar
-    from tools.toydata import toy_pair
+    from grip.data.toy import toy_pair
+    from grip.runtime import preprocess
+    from grip.runtime.engine import Registrar
 
     rgb, _, cloud, K, T = toy_pair(240, 320, seed=2)
     registrar = Registrar(intra_op_threads=1)

@@ -1,10 +1,10 @@
-"""grip.pyramid against brute-force references."""
+"""grip.runtime.pyramid against brute-force references."""
 
 import numpy as np
 import pytest
 
 from grip.errors import GripInputError
-from grip.pyramid import (
+from grip.runtime.pyramid import (
     PyramidConfig,
     brute_force_radius_neighbors,
     build_pyramid,

@@ -1,6 +1,6 @@
 """Stage 2's pose policy (torch-free): T0 is kept unless the refined pose has more inlier support
-(grip.pipeline.keep_initial_pose, ``pose.keep_t0``), in the pipeline, the engine (the shipped bundle) and the
-response JSON; old manifests without the key read it as True."""
+(grip.runtime.pipeline.keep_initial_pose, ``pose.keep_t0``), in the pipeline, the engine (the shipped bundle)
+and the response JSON; old manifests without the key read it as True."""
 
 from __future__ import annotations
 
@@ -11,13 +11,13 @@ import shutil
 import numpy as np
 import pytest
 
-from grip import pipeline
-from grip.bundle import DEFAULT_BUNDLE
 from grip.geometry import K_7SCENES, axis_angle_to_matrix, make_pose
-from grip.pipeline import StageResult, keep_initial_pose
 from grip.pnp import pose_inliers, solve_pnp
 from grip.pnp.bench import synthetic_correspondences
-from grip.spec import PoseSettings, spec_from_json, spec_to_json
+from grip.runtime import pipeline
+from grip.runtime.bundle import DEFAULT_BUNDLE
+from grip.runtime.pipeline import StageResult, keep_initial_pose
+from grip.runtime.spec import PoseSettings, spec_from_json, spec_to_json
 
 K = K_7SCENES
 THRESHOLD = 8.0
@@ -137,22 +137,22 @@ def test_keep_t0_manifest_key_defaults_true_and_is_written_only_when_false():
 # ----------------------------------------------------------------------------- the engine
 @pytest.fixture(scope="module")
 def registrar():
-    from grip.engine import Registrar
+    from grip.runtime.engine import Registrar
 
     return Registrar(intra_op_threads=1)
 
 
 @pytest.fixture(scope="module")
 def toy():
-    from tools.toydata import toy_pair
+    from grip.data.toy import toy_pair
 
     rgb, _, cloud, K_toy, T = toy_pair(240, 320, seed=2)
     return rgb, cloud, K_toy, T
 
 
 def _stage2_solver_returns(monkeypatch, make_pose_from_prior):
-    """Patch grip.pipeline.solve_pose: its stage-2 call (the one with T0 as the prior) returns the pose
-    ``make_pose_from_prior(prior)`` with the solver's inliers."""
+    """Patch grip.runtime.pipeline.solve_pose: its stage-2 call (the one with T0 as the prior) returns the
+    pose ``make_pose_from_prior(prior)`` with the solver's inliers."""
     real = pipeline.solve_pose
 
     def fake(points, pixels, K_, scores, pose, method, prior=None, *, threshold=None, seed=0):
@@ -165,7 +165,7 @@ def _stage2_solver_returns(monkeypatch, make_pose_from_prior):
 
 
 def test_engine_keeps_t0_over_a_worse_refined_pose(registrar, toy, monkeypatch):
-    from grip.response import registration_json
+    from grip.runtime.response import registration_json
 
     rgb, cloud, K_toy, T = toy
     T0 = _moved(T, 2.0, 0.05)
@@ -198,7 +198,7 @@ def test_engine_keeps_a_refined_pose_with_more_support(registrar, toy):
 
 
 def test_an_old_manifest_without_the_key_loads_with_keep_t0(tmp_path):
-    from grip.bundle import load_bundle
+    from grip.runtime.bundle import load_bundle
 
     dst = tmp_path / "b"
     shutil.copytree(DEFAULT_BUNDLE, dst)
@@ -212,10 +212,10 @@ def test_an_old_manifest_without_the_key_loads_with_keep_t0(tmp_path):
 # ----------------------------------------------------------------------------- grip eval: RR(T0)
 def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
     from grip import metrics
-    from grip.benchmark import load_pairs
     from grip.cli import main
-    from grip.pipeline import perturbed_pose
-    from grip.preprocess import prepare
+    from grip.data.benchmark import load_pairs
+    from grip.runtime.pipeline import perturbed_pose
+    from grip.runtime.preprocess import prepare
     from model.commands_eval import merge
 
     out = tmp_path / "eval.json"
@@ -234,7 +234,7 @@ def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
     assert "T0 (stage 2's initial pose): RR 100.0 %" in printed and "T0 RR curve" in printed
     spec = load_pairs(bench, "test")
     for i, (pair, entry) in enumerate(zip(spec, data["pairs"])):
-        from grip.bundle import load_bundle
+        from grip.runtime.bundle import load_bundle
 
         prep = prepare(pair.read_image(), pair.read_cloud(), pair.K, load_bundle(DEFAULT_BUNDLE).spec)
         pts = prep.eval_points

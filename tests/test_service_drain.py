@@ -28,7 +28,7 @@ httpx = pytest.importorskip("httpx")
 
 from test_service_support import assert_error, free_port  # noqa: E402
 
-from grip.bundle import DEFAULT_BUNDLE  # noqa: E402
+from grip.runtime.bundle import DEFAULT_BUNDLE  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.limits import BodyTooLarge, drain_body  # noqa: E402
 from service.settings import Settings  # noqa: E402

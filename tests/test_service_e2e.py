@@ -227,7 +227,7 @@ def test_overload_gets_503_with_retry_after_at_once(bundle, pair, tmp_path):
 
 def test_draw_response_projects_the_cloud_at_the_pose(pair):
     """--viz of any backend: inliers green, outliers red, the cloud drawn only where a pose was accepted."""
-    from grip.response import pose_json
+    from grip.runtime.response import pose_json
     from grip.viz import draw_response
 
     rgb, cloud = pair.read_image(), pair.read_cloud()

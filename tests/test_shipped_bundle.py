@@ -1,7 +1,7 @@
-"""The shipped bundle (grip.bundle.DEFAULT_BUNDLE, exported from weights/stage2-cpu-small.safetensors): it
-loads and checks torch-free, ``grip register`` uses it without --bundle, ``make demo`` registers with it,
-and a fresh export of the committed checkpoint reproduces it (the same file sha256s when the exporting
-packages are the same, else the same outputs)."""
+"""The shipped bundle (grip.runtime.bundle.DEFAULT_BUNDLE, exported from
+weights/stage2-cpu-small.safetensors): it loads and checks torch-free, ``grip register`` uses it without
+--bundle, ``make demo`` registers with it, and a fresh export of the committed checkpoint reproduces it (the
+same file sha256s when the exporting packages are the same, else the same outputs)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from grip.bundle import DEFAULT_BUNDLE, load_bundle
+from grip.runtime.bundle import DEFAULT_BUNDLE, load_bundle
 
 CHECKPOINT = DEFAULT_BUNDLE.parent / "stage2-cpu-small.safetensors"
 
@@ -25,8 +25,8 @@ def test_shipped_bundle_is_the_committed_stage2_model():
 
 
 def test_register_without_bundle_uses_the_shipped_one(bench, capsys):
-    from grip.benchmark import load_pairs
     from grip.cli import main
+    from grip.data.benchmark import load_pairs
 
     pair = load_pairs(bench, "test")[0]
     K = pair.K
@@ -39,7 +39,7 @@ def test_register_without_bundle_uses_the_shipped_one(bench, capsys):
 
 
 def test_demo_registers_with_a_bundle(bench, capsys):
-    from grip import demo
+    from grip.cli import demo
 
     capsys.readouterr()
     demo._register_first_pair(bench, DEFAULT_BUNDLE)
@@ -52,8 +52,8 @@ def test_fresh_export_of_the_committed_checkpoint_matches_the_shipped_bundle(tmp
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnxscript")
     from export.bundle import _packages, example_pair, export_bundle, parity
+    from grip.data.toy import toy_pair
     from model.inference_stage2 import load_any_checkpoint
-    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())
@@ -81,9 +81,9 @@ def test_committed_model_torch_vs_shipped_bundle(initial_pose):
     """The committed checkpoint in torch and the shipped bundle on one toy pair at the model's input size:
     >= 95 % identical correspondences, the same pose within 1 mm / 0.1 deg."""
     torch = pytest.importorskip("torch")
-    from grip.engine import Registrar
+    from grip.data.toy import toy_pair
+    from grip.runtime.engine import Registrar
     from model.commands_register import registration_with_checkpoint
-    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     rgb, _, cloud, K, T = toy_pair(240, 320, seed=6)
@@ -109,9 +109,9 @@ def test_committed_stage1_exports_a_stage1_bundle_with_the_same_matches(tmp_path
     torch = pytest.importorskip("torch")
     pytest.importorskip("onnxscript")
     from export.bundle import export_bundle
-    from grip.engine import Registrar
+    from grip.data.toy import toy_pair
+    from grip.runtime.engine import Registrar
     from model.commands_register import registration_with_checkpoint
-    from tools.toydata import toy_pair
 
     torch.set_num_threads(1)
     checkpoint = DEFAULT_BUNDLE.parent / "stage1-cpu-small.safetensors"

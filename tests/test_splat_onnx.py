@@ -1,5 +1,5 @@
-"""grip::GaussianSplat in ONNX: schema registration, export of a toy model, and grip.onnx_split running
-the split graph (part A in onnxruntime, the NumPy kernel, part B) against torch."""
+"""grip::GaussianSplat in ONNX: schema registration, export of a toy model, and grip.runtime.onnx_split
+running the split graph (part A in onnxruntime, the NumPy kernel, part B) against torch."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from grip.errors import GripInputError
-from grip.onnx_split import SplitSession
+from grip.runtime.onnx_split import SplitSession
 from grip.splat import gaussian_splat, random_splat_inputs
 
 SPLAT_INPUTS = ["means", "covariances", "opacities", "features", "K", "T_camera_from_world"]

@@ -9,14 +9,14 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip import geometry, metrics  # noqa: E402
-from grip.matching import grid_pixels  # noqa: E402
+from grip.data.toy import toy_pair  # noqa: E402
+from grip.runtime.matching import grid_pixels  # noqa: E402
 from model.config import LossConfig, config_from_dict, config_to_dict, load_config  # noqa: E402
 from model.data import augment_fragment, prepare_sample  # noqa: E402
 from model.inference import fine_pixels_original, torch_inputs  # noqa: E402
 from model.kpconv import KPConv, gather_padded  # noqa: E402
 from model.losses import coarse_circle_loss, fine_circle_loss  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
@@ -320,7 +320,7 @@ def test_coarse_stats_hub_and_rank_on_hand_made_features():
 
 
 def test_coarse_prior_from_right_coarse_matches_is_near_the_truth(cfg, sample):
-    from grip.matching import Correspondences, coarse_correspondences
+    from grip.runtime.matching import Correspondences, coarse_correspondences
     from model.data import coarse_overlaps_of
     from model.inference import coarse_prior, original_pixels
 
@@ -349,8 +349,8 @@ def test_coarse_prior_from_right_coarse_matches_is_near_the_truth(cfg, sample):
 
 
 def test_training_and_evaluation_voxelise_then_cap_the_same_way(cfg):
+    from grip.data.toy import toy_pair
     from model.data import prepare_sample
-    from tools.toydata import toy_pair
 
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=0)
     pc = dataclasses.replace(cfg.point, train_points=None, max_points=len(cloud) // 8)

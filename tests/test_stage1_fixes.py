@@ -11,13 +11,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip.cli import main  # noqa: E402
+from grip.data.toy import toy_pair  # noqa: E402
 from grip.errors import GripInputError  # noqa: E402
 from model.config import load_config  # noqa: E402
 from model.data import coarse_overlaps_of, prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
 from model.train import Stage1Training, target_tensors, views_inputs  # noqa: E402
-from tools.toydata import toy_pair  # noqa: E402
 
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
@@ -182,7 +182,7 @@ def test_idw_upsampling_matches_its_float64_oracle_on_a_pyramid():
     """point.upsampling idw: model.kpconv.idw_upsample on a real pyramid (seeded cloud) against the
     brute-force float64 oracle; the search among the nearest node's neighbours finds the exact 3 nearest for
     almost every point, and the nearest-feature decoder differs from both."""
-    from grip.pyramid import PyramidConfig, build_pyramid
+    from grip.runtime.pyramid import PyramidConfig, build_pyramid
     from model.kpconv import idw_upsample, idw_upsample_reference
 
     rng = np.random.default_rng(0)
@@ -219,8 +219,8 @@ def test_idw_config_builds_a_decoder_that_uses_it(cfg, sample):
 def _two_views_of_one_fragment(height=128, width=160):
     """Two cameras looking at one toy fragment: ([View, View], cloud (N, 3) in the fragment frame)."""
     from grip import geometry
+    from grip.data.toy import look_pose, render
     from model.data import View
-    from tools.toydata import look_pose, render
 
     K = geometry.intrinsics(0.9 * width, 0.9 * width, (width - 1) / 2, (height - 1) / 2)
     T_w_frag = look_pose(0.0, 0.0, np.array([0.0, 0.0, 0.2]))

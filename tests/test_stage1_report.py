@@ -8,11 +8,12 @@ import json
 import numpy as np
 from conftest import load_benchmark_script
 
-from grip import benchmark, metrics
+from grip import metrics
+from grip.data import benchmark
 
 
 def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
-    from tools.toydata import write_toy_bench
+    from grip.data.toy import write_toy_bench
 
     bench = write_toy_bench(tmp_path / "bench", {"train": 1, "test": 2}, 64, 80)  # train: toy-a; test: a, b
     test_pairs = benchmark.load_pairs(bench, "test")

@@ -1,6 +1,6 @@
 """Stage 2 (GRIP refinement): primitive heads, renderer masks, shifted-window PAIT against a brute-force
 loop, gradient flow, a tiny-config run whose loss falls, the ablation switches, the initial-pose path, the
-trainer, and the ONNX export run through grip.onnx_split.SplitSession."""
+trainer, and the ONNX export run through grip.runtime.onnx_split.SplitSession."""
 
 import dataclasses
 import json
@@ -13,6 +13,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip import geometry  # noqa: E402
+from grip.data.toy import toy_pair  # noqa: E402
 from grip.errors import GripInputError  # noqa: E402
 from model.config import Stage2Config, config_from_dict, config_to_dict, load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
@@ -32,7 +33,6 @@ from model.stage2 import (  # noqa: E402
 )
 from model.train import target_tensors  # noqa: E402
 from model.train_stage2 import Stage2Training, training_initial_pose  # noqa: E402
-from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -355,7 +355,7 @@ def test_initial_pose_path_skips_stage1(cfg, sample, monkeypatch):
 
 
 def test_stage2_scores_t0_as_a_ransac_hypothesis(cfg, sample, monkeypatch):
-    from grip import pipeline
+    from grip.runtime import pipeline
     from model import inference_stage2 as inf2
 
     net = _net(cfg).eval()
@@ -518,7 +518,7 @@ def test_export_stage2_onnx_and_split_session_matches_torch(cfg, sample, tmp_pat
     import onnx
 
     from export.splat_op import export_with_splat
-    from grip.onnx_split import SplitSession
+    from grip.runtime.onnx_split import SplitSession
 
     cfg = _with_stage2(cfg, point_t0_features=point_t0)
     net = _net(cfg).eval()

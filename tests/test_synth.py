@@ -12,13 +12,13 @@ import cv2
 import numpy as np
 import pytest
 
+from grip.data.synth import camera_matrix, generate, sensor, sequence_poses, split_sequences
+from grip.data.synth import textures as tx
+from grip.data.synth.generate import build_scene
+from grip.data.synth.scene import CAMERA_CLEARANCE, clearance
+from grip.data.synth.trajectory import STEP_R, STEP_T, step_sizes
 from grip.geometry import backproject_depth, invert_pose, is_rotation, project, transform_points
 from grip.io import read_depth, read_image, read_matrix
-from grip.synth import camera_matrix, generate, sensor, sequence_poses, split_sequences
-from grip.synth import textures as tx
-from grip.synth.generate import build_scene
-from grip.synth.scene import CAMERA_CLEARANCE, clearance
-from grip.synth.trajectory import STEP_R, STEP_T, step_sizes
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = dict(scenes=2, sequences=2, frames=3, size=(160, 120), seed=7, test_every=2, progress=False)
@@ -206,7 +206,7 @@ def test_texture_splits_are_disjoint_and_test_scenes_use_test_textures(dataset: 
 def test_photos_load_without_network_or_skimage_import():
     code = (
         "import sys\n"
-        "from grip.synth import textures as tx\n"
+        "from grip.data.synth import textures as tx\n"
         "for n in tx.PHOTOS: t = tx.get_texture(n); assert t.levels[0].ndim == 3\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('skimage', 'pooch')]\n"
         "assert not bad, bad\n"
@@ -301,7 +301,7 @@ def test_cli_synth_preview_and_bench(tmp_path: Path):
 
 @pytest.mark.skipif(not REAL.is_dir(), reason="real sample data not available")
 def test_preview_reads_real_7scenes_layout(tmp_path: Path):
-    from grip.synth.preview import contact_sheet
+    from grip.data.synth.preview import contact_sheet
 
     sheet = contact_sheet(REAL, frames=2, thumb=80)
     assert sheet.ndim == 3 and sheet.shape[0] > 2 * 60

@@ -1,4 +1,4 @@
-"""Clutter of the synthetic rooms (grip.synth.clutter, ``grip data synth --clutter``) and the planarity
+"""Clutter of the synthetic rooms (grip.data.synth.clutter, ``grip data synth --clutter``) and the planarity
 measure of benchmarks/planarity.py."""
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from grip.data.synth import camera_matrix, generate, sequence_poses
+from grip.data.synth.clutter import Space, rect, rects_overlap
+from grip.data.synth.generate import build_scene
+from grip.data.synth.parts import Box, Builder
+from grip.data.synth.render import Renderer, cast
 from grip.errors import GripInputError
-from grip.synth import camera_matrix, generate, sequence_poses
-from grip.synth.clutter import Space, rect, rects_overlap
-from grip.synth.generate import build_scene
-from grip.synth.render import Renderer, cast
-from grip.synth.scene import Box, _Builder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import planarity  # noqa: E402
@@ -73,7 +73,7 @@ def test_rects_overlap_and_space():
     assert not rects_overlap(
         rect(np.array([0.0, 0.0]), 0.5, 0.05, math.pi / 4), rect(np.array([0.45, -0.45]), 0.1, 0.1, 0.0)
     )
-    b = _Builder(np.random.default_rng(0), "train")
+    b = Builder(np.random.default_rng(0), "train")
     b.box([1.0, 1.0, 0.5], [0.3, 0.3, 0.5], 0.0, 0)
     space = Space(b, (3.0, 3.0, 2.5))
     assert not space.free(np.array([1.2, 1.0]), 0.2, 0.2, 0.0, 0.0, 0.4)  # inside the box

@@ -13,13 +13,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from grip.cli import main  # noqa: E402
+from grip.data.toy import toy_pair  # noqa: E402
 from grip.errors import GripInputError  # noqa: E402
 from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
 from model.train import Stage1Training, target_tensors  # noqa: E402
-from tools.toydata import toy_pair  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -156,6 +156,12 @@ def test_train_resume_eval_commands(bench, tmp_path):
     _, tuned_cfg, tuned_card = load_checkpoint(tuned)
     assert (tuned_cfg.matching.coarse_k, tuned_cfg.matching.fine_min_similarity) == (1, 0.3)
     assert tuned_card["matching_changed"]["coarse_k"] == [cfg.matching.coarse_k, 1]
+    # a run initialised from the published card: its lineage names the parent, the parent's lineage first
+    child = publish(run, tmp_path / "pub" / "child", parent=tmp_path / "pub" / "tiny.json")
+    grandchild = publish(run, tmp_path / "pub" / "grandchild", parent=child.with_suffix(".json"))
+    lineage = json.loads(grandchild.with_suffix(".json").read_text())["lineage"]
+    assert [e["name"] for e in lineage] == ["tiny", "child"] and lineage[0]["step"] == card["step"]
+    assert lineage[0]["data"] == "toy bench" and "commit" in lineage[0]
     with pytest.raises(GripInputError):
         publish(run, tmp_path / "pub" / "bad", matching={"coarse_kk": 1})
     assert not (tmp_path / "pub" / "bad.safetensors").exists()
@@ -293,8 +299,8 @@ def test_lr_schedules():
 def test_an_empty_val_split_skips_validation_instead_of_failing_after_training(cfg, tmp_path):
     """A benchmark whose val split lists no pairs trains without validation (it used to fail at the first
     validation, after the training steps, with "no pairs to aggregate")."""
+    from grip.data.toy import write_toy_bench
     from model.train import load_val_set
-    from tools.toydata import write_toy_bench
 
     bench = write_toy_bench(tmp_path / "bench", {"train": 1, "val": 0}, 64, 80)
     assert load_val_set(bench, cfg) is None

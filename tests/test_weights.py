@@ -10,10 +10,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from grip.data.toy import toy_pair  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import load_checkpoint, torch_inputs  # noqa: E402
 from model.inference_stage2 import load_stage2_checkpoint  # noqa: E402
-from tools.toydata import toy_pair  # noqa: E402
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
 pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]

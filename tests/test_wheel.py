@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grip.bundle import REPO_BUNDLE, default_bundle
+from grip.runtime.bundle import REPO_BUNDLE, default_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
 RESPONSE_KEYS = {"success", "pose", "num_correspondences", "num_inliers", "inlier_ratio", "stage1", "stage2",
@@ -91,8 +91,9 @@ def test_wheel_carries_the_default_bundle_and_registers_without_torch(tmp_path):
         assert packaged == expected
         for name in expected:
             assert z.read(f"grip/_default_bundle/{name}") == (REPO_BUNDLE / name).read_bytes()
-    tops = {n.split("/")[0] for n in names}
-    assert not tops & {"tests", "data", "weights", "runs", "docs", "benchmarks", "configs"}, tops
+    tops = {n.split("/")[0] for n in names if ".dist-info/" not in n}
+    # the installed top-level names: the four packages only (no generic "tools", no data / weights / tests)
+    assert tops == {"grip", "model", "export", "service"}, tops
     heavy = [n for n in names if n.endswith((".onnx", ".safetensors", ".npy", ".ply", ".png", ".jpg"))]
     assert sorted(heavy) == sorted(f"grip/_default_bundle/{n}" for n in expected if n.endswith(".onnx"))
     size_mb = wheel.stat().st_size / 2**20
@@ -108,12 +109,14 @@ def test_wheel_carries_the_default_bundle_and_registers_without_torch(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     no_torch = subprocess.run([str(py), "-c", "import torch"], capture_output=True, text=True, env=env)
     assert no_torch.returncode != 0 and "No module named 'torch'" in no_torch.stderr
-    where = _run([str(py), "-c", "import grip.bundle as b; print(b.DEFAULT_BUNDLE)"], env=env, cwd=tmp_path)
+    where = _run(
+        [str(py), "-c", "import grip.runtime.bundle as b; print(b.DEFAULT_BUNDLE)"], env=env, cwd=tmp_path
+    )
     assert Path(where.stdout.strip()) == venv / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" \
         / "site-packages" / "grip" / "_default_bundle"  # fmt: skip
 
     # grip register on the real SUN3D pair from outside the checkout, with the default bundle
-    from grip.demo import sun3d_pair
+    from grip.data.samples import sun3d_pair
 
     image, cloud, K, _ = sun3d_pair()
     work = tmp_path / "elsewhere"

@@ -1,4 +1,4 @@
-"""Developer tools and diagnostics around the model, not the model itself (run as ``python -m tools.X``):
-``publish`` (a checkpoint -> committed weights + card), ``match_check`` / ``collapse_check`` (matching and
-feature-collapse diagnostics), ``steptime`` (the time of a training step), and ``toydata`` (the analytic toy
-room: test fixtures and the pair ``grip export`` traces its graphs on; numpy + grip only)."""
+"""Developer tools and diagnostics around the model, run from the checkout as ``python -m tools.X`` (not an
+installed package): ``publish`` (a checkpoint -> committed weights + card), ``grad_coherence`` and
+``weight_displacement`` (the one-minute optimisation proxies), ``match_check`` / ``collapse_check`` (matching
+and feature-collapse diagnostics), ``branch_run`` and ``steptime`` (the time of a training step)."""

@@ -32,7 +32,9 @@ import numpy as np
 if TYPE_CHECKING:
     from torch import nn
 
+    from model.config import ModelConfig
     from model.data import Sample
+    from model.stage1 import Stage1Net
 
 ALL = "all"
 # sub-modules of the image backbone that form its bottom-up path (model.efficientnet / model.resnet_fpn)
@@ -47,6 +49,17 @@ def group_of(param_name: str) -> str:
     if parts[0] == "image_backbone" and len(parts) > 1:
         return "image_backbone.encoder" if parts[1] in ENCODER_PARTS else "image_backbone.fpn"
     return parts[0]
+
+
+def initial_net(cfg: ModelConfig) -> Stage1Net:
+    """The network a fresh ``train_stage1`` run of ``cfg`` (neighbour limits resolved) starts from:
+    torch.manual_seed(cfg.train.seed), then model.train.new_stage1(cfg)."""
+    import torch
+
+    from model.train import new_stage1
+
+    torch.manual_seed(cfg.train.seed)
+    return new_stage1(cfg)
 
 
 def gram(G: np.ndarray, chunk: int = 1 << 18) -> np.ndarray:
@@ -155,7 +168,6 @@ def build_net(config: str | None, checkpoint: str | None, bench: str, seed: int 
     from model.inference import load_checkpoint
     from model.stage1 import Stage1Net
     from model.train import calibrate, init_weights
-    from tools.weight_displacement import initial_net
 
     if config is None and checkpoint is None:
         raise GripInputError("arguments", "give --config, --checkpoint or both", field="config")

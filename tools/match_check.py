@@ -9,7 +9,7 @@
   coarse and the fine level can be judged apart, and the share of the fine loss's negatives that score
   above the true partner of a ground-truth pixel (0 = separated, 50 % = no information), over all anchors
   and apart for anchors on non-planar points and on planes;
-- by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (grip.planarity:
+- by geometry: the IR of the pipeline's matches whose level-0 point is non-planar (grip.data.planarity:
   a neighbour's normal within 12.5 cm is > 30 deg from its own) and of those on a plane, and the share of the
   inliers that lie on non-planar points, beside the non-planar share of all level-0 points.
 
@@ -63,7 +63,7 @@ def fine_stats(
     pairs with overlap > ``pos_overlap``; "chance": the IR of all (pixel with depth, point) candidates of
     those pairs (at most ``chance_samples``, seeded)}; NaN where there is no such pair."""
     from grip import metrics
-    from grip.matching import fine_matching
+    from grip.runtime.matching import fine_matching
     from model.inference import fine_pixels_original
 
     valid = overlaps * sample.img_patch_mask[:, None] * sample.pcd_node_mask[None, :]
@@ -111,12 +111,12 @@ def planarity_stats(
 ) -> dict[str, float]:
     """IR of the matches (pixels (K, 2) original image, points (K, 3) = level-0 points) split by whether the
     matched point is non-planar (``nonplanar`` (N_0,) bool over the level-0 points, default
-    grip.planarity.nonplanar_mask): {"ir_nonplanar", "ir_planar", "inliers_nonplanar" (share of the
+    grip.data.planarity.nonplanar_mask): {"ir_nonplanar", "ir_planar", "inliers_nonplanar" (share of the
     inliers), "nonplanar_matches", "nonplanar_points" (shares of the matches / of all level-0 points)}."""
     from scipy.spatial import cKDTree
 
     from grip import metrics
-    from grip.planarity import nonplanar_mask
+    from grip.data.planarity import nonplanar_mask
 
     level0 = sample.pyramid.points[0].astype(np.float64)
     flag = nonplanar_mask(level0) if nonplanar is None else np.asarray(nonplanar, bool)
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from grip.planarity import nonplanar_mask
+    from grip.data.planarity import nonplanar_mask
     from model.data import PairDataset, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve
     from model.train import patch_inlier_ratio, spread_indices

@@ -1,15 +1,17 @@
 """Publish a trained checkpoint for committing: model weights only (optionally float16) + JSON card.
 
     python -m tools.publish RUN_OR_CKPT OUT_PREFIX [--half] [--note TEXT] [--data TEXT] [--command TEXT]
-        [--eval NAME=EVAL.json ...] [--matching KEY=VALUE ...]
+        [--eval NAME=EVAL.json ...] [--matching KEY=VALUE ...] [--parent weights/PARENT.json]
 
 writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resolved config, stage, step,
 epoch, val metrics, dtype, sha256 of the weights, the pretrained encoder's source and licence when the config
 starts from one, and what it was trained on / with, plus the mean and
 per-scene numbers of the given ``grip eval`` JSONs). ``--matching`` replaces matching settings of the
 card's config (values chosen on val, e.g. by benchmarks/matching_sweep.py; listed under
-``matching_changed``). ``model.inference.load_checkpoint`` reads it back (float16 weights are cast to
-float32).
+``matching_changed``). ``--parent`` names the published checkpoint the run started from (``--init``): the
+card's ``lineage`` is the parent's lineage plus the parent itself (name, step, the commit that last held its
+file, so that it can leave weights/ and stay findable). ``model.inference.load_checkpoint`` reads it back
+(float16 weights are cast to float32).
 """
 
 from __future__ import annotations
@@ -20,10 +22,34 @@ import json
 from pathlib import Path
 
 
+def lineage_entry(card_path: str | Path) -> dict[str, object]:
+    """{"name", "step", "commit", "data", "command"} of a published card; ``commit``: the last commit of the
+    repository that holds its weights file (None outside a checkout or before it is committed)."""
+    import subprocess
+
+    card_path = Path(card_path)
+    card = json.loads(card_path.read_text())
+    weights = card_path.with_suffix(".safetensors")
+    try:
+        found = subprocess.run(["git", "log", "-1", "--format=%H", "--", weights.name], cwd=weights.parent,
+                               capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        found = ""
+    entry = {"name": card_path.stem, "step": card.get("step"), "commit": found or None}
+    entry.update({k: card[k] for k in ("data", "command") if k in card})
+    return entry
+
+
+def lineage(parent: str | Path) -> list[dict[str, object]]:
+    """The lineage of a run started from the published ``parent`` card: its lineage, then the parent."""
+    card = json.loads(Path(parent).read_text())
+    return [*card.get("lineage", []), lineage_entry(parent)]
+
+
 def publish(
     src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None,
     data: str | None = None, command: str | None = None, evals: dict[str, Path] | None = None,
-    matching: dict[str, float] | None = None,
+    matching: dict[str, float] | None = None, parent: str | Path | None = None,
 ) -> Path:  # fmt: skip
     from safetensors.torch import load_file, save_file
 
@@ -57,6 +83,8 @@ def publish(
     for key, value in (("note", note), ("data", data), ("command", command)):
         if value:
             keep[key] = value
+    if parent is not None:
+        keep["lineage"] = lineage(parent)
     if evals:
         keep["evaluations"] = {}
         for name, eval_path in evals.items():
@@ -88,7 +116,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="attach a grip eval JSON's numbers under NAME (repeatable)")  # fmt: skip
     parser.add_argument("--matching", action="append", default=[], metavar="KEY=VALUE",
                         help="replace a matching setting of the card's config (repeatable)")  # fmt: skip
+    parser.add_argument("--parent", default=None, metavar="CARD.json",
+                        help="the published card the run was initialised from: its lineage")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.parent is not None and not Path(args.parent).is_file():
+        parser.error(f"--parent {args.parent!r}: no such card")
     evals = {}
     for item in args.eval:
         name, sep, eval_path = item.partition("=")
@@ -106,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,
-                       command=args.command, evals=evals, matching=matching)  # fmt: skip
+                       command=args.command, evals=evals, matching=matching,
+                       parent=args.parent)  # fmt: skip
     except GripInputError as exc:
         parser.error(str(exc))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from grip.pyramid import PyramidConfig, calibrate_neighbor_limits
+    from grip.runtime.pyramid import PyramidConfig, calibrate_neighbor_limits
     from model.config import load_config
     from model.data import load_pair_arrays, prepare_sample, subset
     from model.inference import torch_inputs
@@ -36,13 +36,13 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = load_config(args.config)
     if args.bench:
-        from grip.benchmark import load_pairs
+        from grip.data.benchmark import load_pairs
 
         pair = load_pairs(args.bench, "train")[0]
         rgb, depth, cloud = load_pair_arrays(pair)
         K, T = pair.K, pair.T_camera_from_cloud
     else:
-        from tools.toydata import toy_pair
+        from grip.data.toy import toy_pair
 
         rgb, depth, cloud, K, T = toy_pair(480, 640, seed=3)
     if cfg.point.neighbor_limits is None:

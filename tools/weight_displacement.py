@@ -20,24 +20,10 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tools.grad_coherence import ALL, finite, group_of
+from tools.grad_coherence import ALL, finite, group_of, initial_net
 
 if TYPE_CHECKING:
     from torch import Tensor
-
-    from model.config import ModelConfig
-    from model.stage1 import Stage1Net
-
-
-def initial_net(cfg: ModelConfig) -> Stage1Net:
-    """The network a fresh ``train_stage1`` run of ``cfg`` (neighbour limits resolved) starts from:
-    torch.manual_seed(cfg.train.seed), then model.train.new_stage1(cfg)."""
-    import torch
-
-    from model.train import new_stage1
-
-    torch.manual_seed(cfg.train.seed)
-    return new_stage1(cfg)
 
 
 def unmatched(w: dict[str, Tensor], w0: dict[str, Tensor]) -> tuple[list[str], list[str]]:

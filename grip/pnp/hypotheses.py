@@ -1,5 +1,5 @@
 """Up to k distinct pose hypotheses from one set of 2D–3D correspondences (distinct RANSAC modes), for
-rendering stage 2 at several T0 (grip.pipeline.stage1_hypotheses).
+rendering stage 2 at several T0 (grip.runtime.pipeline.stage1_hypotheses).
 
 Method: sequential RANSAC. The first hypothesis is the ordinary solve (``solve_pnp`` on all correspondences
 with the same options and seed, or the caller's own result of it, ``first=``). Then, repeatedly, the
@@ -18,6 +18,8 @@ import math
 from typing import Any
 
 import numpy as np
+
+from grip.pnp.solve import PnPResult, pose_inliers, solve_pnp
 
 MIN_ROTATION_DEG = 5.0
 MIN_CENTRE_DISTANCE = 0.10  # metres (cloud frame)
@@ -65,8 +67,6 @@ def pose_hypotheses(
     a failed first solve is returned alone). ``first``: (T (4, 4), inliers (N,) bool) of that solve when the
     caller has it (not solved again). ``options``: solve_pnp's (method, max_iterations, extra options);
     ``initial_pose`` applies to the first solve only."""
-    from grip.pnp import PnPResult, pose_inliers, solve_pnp
-
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
         raise ValueError(f"k must be an integer >= 1, got {k!r}")
     X = np.asarray(points3d, np.float64)

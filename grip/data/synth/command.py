@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from grip.synth.clutter import LEVELS
-from grip.synth.generate import DEFAULT_CLUTTER, generate, parse_size
+from grip.data.synth.clutter import LEVELS
+from grip.data.synth.generate import DEFAULT_CLUTTER, generate, parse_size
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

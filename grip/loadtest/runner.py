@@ -1,13 +1,14 @@
-"""The asyncio side of ``grip loadtest`` (grip.loadtest has the command and the pure report functions): the
+"""The asyncio side of ``grip loadtest`` (grip.loadtest.stats has the pure report functions): the
 payloads, encoded once, and the runner, one ``httpx.AsyncClient`` per run (the ``serve`` extra).
 
 Payload sources (``--pairs``):
 
 - ``sun3d``: the three real SUN3D frames of tests/fixtures/real, each frame's 640x480 image against the depth
-  of the other two fused in the world frame (every 2nd pixel; ~136k points, grip.demo.sun3d_pair): 3 pairs;
-- ``synth``: one synthetic room (grip.synth, seed 7) at 320x240, frames 1 and 2 of a 4-frame path each against
-  frames k - 1 and k + 1 fused (~37k points): 2 pairs, rendered in a few seconds;
-- ``--bench BENCH[:SPLIT[:N]]``: the first N pairs of a benchmark split (grip.benchmark.load_pairs).
+  of the other two fused in the world frame (every 2nd pixel; ~136k points, grip.data.samples.sun3d_pair):
+  3 pairs;
+- ``synth``: one synthetic room (grip.data.synth, seed 7) at 320x240, frames 1 and 2 of a 4-frame path each
+  against frames k - 1 and k + 1 fused (~37k points): 2 pairs, rendered in a few seconds;
+- ``--bench BENCH[:SPLIT[:N]]``: the first N pairs of a benchmark split (grip.data.benchmark.load_pairs).
 
 Each payload is the complete multipart body of ``POST /register`` (image PNG as stored or encoded once, cloud
 ``.npy``, intrinsics, options ``{"seed": 0}``), built once before the run; requests rotate through them.
@@ -31,7 +32,7 @@ from tqdm import tqdm
 from grip import __version__
 from grip.client import register_request
 from grip.errors import GripError, GripInputError
-from grip.loadtest import (
+from grip.loadtest.stats import (
     RSS_METRIC,
     Outcome,
     Samples,
@@ -83,7 +84,7 @@ def encode_payload(name: str, image: Path | np.ndarray, cloud: np.ndarray, K: np
 
 def sun3d_pairs() -> list[tuple[str, Path, np.ndarray, np.ndarray]]:
     """(name, image path, cloud (N, 3) float32, K 3x3) of the three SUN3D fixture pairs."""
-    from grip.demo import SUN3D, sun3d_pair
+    from grip.data.samples import SUN3D, sun3d_pair
 
     if not (SUN3D / "seq-01").is_dir():
         raise GripInputError(str(SUN3D), "the SUN3D fixture is missing (a checkout of the repository has "
@@ -100,7 +101,7 @@ def synth_pairs(
 ) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(name, image (H, W, 3) uint8, cloud (N, 3) float32 world frame, K 3x3) of two rendered pairs."""
     from grip import geometry
-    from grip.synth.generate import build_scene, camera_matrix, render_sequence, sequence_poses
+    from grip.data.synth.generate import build_scene, camera_matrix, render_sequence, sequence_poses
 
     # clutter 0: the generator-1.0.0 room of the published load tests' payloads
     scene = build_scene(seed, 0, clutter=0)
@@ -122,7 +123,7 @@ def synth_pairs(
 
 def bench_pairs(spec: str) -> list[tuple[str, Path, np.ndarray, np.ndarray]]:
     """``BENCH[:SPLIT[:N]]`` (default split test, N 4) -> the first N pairs of that split."""
-    from grip.benchmark import load_pairs
+    from grip.data.benchmark import load_pairs
 
     parts = spec.split(":")
     root, split = parts[0], parts[1] if len(parts) > 1 and parts[1] else "test"
@@ -207,7 +208,7 @@ async def run_level(client: httpx.AsyncClient, payloads: Sequence[Payload], conc
 
 
 async def scrape(client: httpx.AsyncClient) -> Samples | None:
-    """``/metrics`` parsed (grip.loadtest.parse_prometheus), or None when it cannot be had."""
+    """``/metrics`` parsed (grip.loadtest.stats.parse_prometheus), or None when it cannot be had."""
     try:
         response = await client.get("/metrics", timeout=SCRAPE_TIMEOUT_S)
         return parse_prometheus(response.text) if response.status_code == 200 else None
@@ -343,10 +344,10 @@ async def _main(base_url: str, levels: Sequence[int], args: argparse.Namespace) 
 
 
 def load_test(base_url: str, levels: Sequence[int], args: argparse.Namespace) -> dict[str, Any]:
-    """The whole run (grip.loadtest.run's ``args``) -> the report: ``tool``, ``started`` (UTC ISO 8601),
-    ``url``, ``config``, ``payloads`` (name, bytes, image_hw, points), ``server`` (``/version``, None
-    without the key), and ``levels`` (grip.loadtest.level_report each) or ``soak`` (``level``, ``windows``,
-    ``rss``, ``rss_samples``)."""
+    """The whole run (grip.loadtest.command.run's ``args``) -> the report: ``tool``, ``started`` (UTC ISO
+    8601), ``url``, ``config``, ``payloads`` (name, bytes, image_hw, points), ``server`` (``/version``, None
+    without the key), and ``levels`` (grip.loadtest.stats.level_report each) or ``soak`` (``level``,
+    ``windows``, ``rss``, ``rss_samples``)."""
     started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     body = asyncio.run(_main(base_url, levels, args))
     config = {"concurrency": list(levels), "requests": args.requests, "duration_s": args.duration,

@@ -1,8 +1,8 @@
-"""A hand-made, analytically rendered RGB-D room for tests (no dependency on grip.synth).
+"""A hand-made, analytically rendered RGB-D room for tests (no dependency on grip.data.synth).
 
 The room is a box (floor, ceiling, four walls) with procedural textures that depend on the 3D position,
 so an image and a fragment rendered from two nearby cameras are consistent. ``write_toy_bench`` writes
-a tiny benchmark in the grip.benchmark layout (metadata JSONL, PNG image / depth, .npy fragments).
+a tiny benchmark in the grip.data.benchmark layout (metadata JSONL, PNG image / depth, .npy fragments).
 """
 
 from __future__ import annotations

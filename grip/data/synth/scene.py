@@ -13,236 +13,29 @@ cabinets.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from grip.synth import textures as tx
+from grip.data.synth import textures as tx
+from grip.data.synth.clutter import add_clutter
+from grip.data.synth.parts import (
+    CAMERA_CLEARANCE,
+    CENTRE_MARGIN,
+    CORNER,
+    WALL_BAND,
+    Builder,
+    Footprint,
+    Light,
+    Material,
+    Scene,
+    WallFrame,
+    chair,
+    lying_book,
+    rot2,
+    wall_segments,
+)
 
-WALL_BAND = 0.66  # wall furniture depth limit (m)
-CORNER = 0.7  # wall furniture keeps this far from the corners (m)
-CENTRE_MARGIN = 1.65  # central furniture keeps this far from the walls (m)
-CAMERA_CLEARANCE = 0.3  # camera keeps this far from furniture footprints (m)
-
-
-@dataclass(frozen=True)
-class Material:
-    texture: str
-    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    mode: str = "tile"  # "tile": repeat every ``scale`` metres; "fit": one copy stretched over the face
-    scale: float = 1.0
-    emissive: float = 0.0  # > 0: the surface glows (lamps, screens, windows) instead of being shaded
-
-
-@dataclass
-class Box:
-    """An oriented box: centre (3,), half extents (3,) along its local axes, yaw about z (rad).
-
-    Faces (+x, -x, +y, -y, +z, -z) in local axes carry ``materials`` (6 indices into Scene.materials).
-    """
-
-    center: np.ndarray
-    half: np.ndarray
-    yaw: float
-    materials: tuple[int, int, int, int, int, int]
-    kind: str = "box"
-
-
-@dataclass
-class Cylinder:
-    """A vertical cylinder: axis at ``center`` (x, y), radius, z from z0 to z1.
-
-    ``materials`` are (side, top, bottom) indices into Scene.materials.
-    """
-
-    center: np.ndarray
-    radius: float
-    z0: float
-    z1: float
-    materials: tuple[int, int, int]
-    kind: str = "cylinder"
-
-
-@dataclass
-class Light:
-    """A point light (position (3,)) or a directional light (direction (3,), pointing where light goes)."""
-
-    kind: str
-    color: tuple[float, float, float]
-    intensity: float
-    position: np.ndarray | None = None
-    direction: np.ndarray | None = None
-    shadows: bool = False
-
-
-@dataclass
-class Footprint:
-    """An obstacle in the floor plane: an oriented rectangle (centre, half sizes, yaw) or a disc (hy = 0)."""
-
-    center: np.ndarray
-    hx: float
-    hy: float
-    yaw: float
-    disc: bool = False
-    top: float = 1.0
-
-
-@dataclass
-class Scene:
-    name: str
-    seed: int
-    role: str  # "train" | "test"
-    size: tuple[float, float, float]  # Lx, Ly, H
-    room_materials: tuple[int, int, int, int, int, int]  # walls x=0, x=Lx, y=0, y=Ly, floor, ceiling
-    materials: list[Material] = field(default_factory=list)
-    boxes: list[Box] = field(default_factory=list)
-    cylinders: list[Cylinder] = field(default_factory=list)
-    lights: list[Light] = field(default_factory=list)
-    ambient: tuple[float, float, float] = (0.2, 0.2, 0.2)
-    footprints: list[Footprint] = field(default_factory=list)
-    interest: list[np.ndarray] = field(default_factory=list)  # points worth looking at
-    centre_box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x0, y0, x1, y1 of the central area
-
-    def texture_names(self) -> list[str]:
-        return sorted({m.texture for m in self.materials})
-
-    def summary(self) -> dict:
-        """A small JSON-friendly description (used for scene.json and the preview)."""
-        return {
-            "room": {"size": [round(float(v), 4) for v in self.size]},
-            "num_boxes": len(self.boxes),
-            "num_cylinders": len(self.cylinders),
-            "num_lights": len(self.lights),
-            "footprints": [
-                {
-                    "center": [round(float(f.center[0]), 4), round(float(f.center[1]), 4)],
-                    "half": [round(float(f.hx), 4), round(float(f.hy), 4)],
-                    "yaw": round(float(f.yaw), 5),
-                    "disc": f.disc,
-                    "top": round(float(f.top), 4),
-                }
-                for f in self.footprints
-            ],
-        }
-
-
-# ----------------------------------------------------------------------------- builder
-class _Builder:
-    def __init__(self, rng: np.random.Generator, split: str):
-        self.rng = rng
-        self.split = split
-        self.materials: list[Material] = []
-        self.index: dict[Material, int] = {}
-        self.boxes: list[Box] = []
-        self.cylinders: list[Cylinder] = []
-        self.footprints: list[Footprint] = []
-        self.supports: list[tuple[np.ndarray, float, float, float, float]] = []  # centre, hx, hy, yaw, z
-        self.interest: list[np.ndarray] = []
-
-    # materials
-    def mat(self, m: Material) -> int:
-        if m not in self.index:
-            self.index[m] = len(self.materials)
-            self.materials.append(m)
-        return self.index[m]
-
-    def pick(self, role: str) -> str:
-        names = tx.textures_for(self.split, role)
-        return names[int(self.rng.integers(len(names)))]
-
-    def tint(self, gray: bool, strength: float = 1.0) -> tuple[float, float, float]:
-        """A random colour tint: strong for gray textures, mild for coloured ones."""
-        r = self.rng
-        if gray:
-            h = r.uniform(0, 1)
-            s = r.uniform(0.05, 0.55) * strength
-            v = r.uniform(0.55, 1.0)
-            c = tx.hsv_color(h, s, v)
-        else:
-            c = np.clip(1.0 + r.normal(0, 0.06, size=3) * strength, 0.75, 1.15) * r.uniform(0.8, 1.05)
-        return (float(c[0]), float(c[1]), float(c[2]))
-
-    def material(
-        self,
-        role: str,
-        mode: str = "tile",
-        scale: tuple[float, float] = (0.6, 1.4),
-        emissive: float = 0.0,
-        texture: str | None = None,
-    ) -> int:
-        name = texture or self.pick(role)
-        gray = tx.is_gray(name)
-        return self.mat(
-            Material(name, self.tint(gray), mode, float(self.rng.uniform(*scale)), float(emissive))
-        )
-
-    # geometry
-    def box(self, center, half, yaw, mats, kind="box") -> Box:
-        if isinstance(mats, int):
-            mats = (mats,) * 6
-        b = Box(
-            np.asarray(center, dtype=np.float64),
-            np.asarray(half, dtype=np.float64),
-            float(yaw),
-            tuple(int(m) for m in mats),
-            kind,
-        )
-        self.boxes.append(b)
-        return b
-
-    def cylinder(self, cx, cy, r, z0, z1, mats, kind="cylinder") -> Cylinder:
-        if isinstance(mats, int):
-            mats = (mats,) * 3
-        c = Cylinder(
-            np.array([cx, cy], dtype=np.float64),
-            float(r),
-            float(z0),
-            float(z1),
-            tuple(int(m) for m in mats),
-            kind,
-        )
-        self.cylinders.append(c)
-        return c
-
-
-def _rot2(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
-
-
-def _walls(Lx: float, Ly: float) -> list[tuple[np.ndarray, float, float]]:
-    """(origin (2,), yaw, length) of the four walls, counter-clockwise.
-
-    Local x runs along the wall, local y points into the room.
-    """
-    return [
-        (np.array([0.0, 0.0]), 0.0, Lx),
-        (np.array([Lx, 0.0]), math.pi / 2, Ly),
-        (np.array([Lx, Ly]), math.pi, Lx),
-        (np.array([0.0, Ly]), -math.pi / 2, Ly),
-    ]
-
-
-class _WallFrame:
-    """Places parts given in wall coordinates (a along the wall, n inward from it, z up)."""
-
-    def __init__(self, b: _Builder, origin: np.ndarray, yaw: float):
-        self.b, self.origin, self.yaw = b, origin, yaw
-        self.R = _rot2(yaw)
-
-    def xy(self, a: float, n: float) -> np.ndarray:
-        return self.origin + self.R @ np.array([a, n])
-
-    def box(self, a, n, z, ha, hn, hz, mats, kind="box", dyaw=0.0) -> Box:
-        c = self.xy(a, n)
-        return self.b.box([c[0], c[1], z], [ha, hn, hz], self.yaw + dyaw, mats, kind)
-
-    def footprint(self, a, n, ha, hn, top):
-        self.b.footprints.append(Footprint(self.xy(a, n), ha, hn, self.yaw, False, top))
-
-    def support(self, a, n, ha, hn, z):
-        self.b.supports.append((self.xy(a, n), ha, hn, self.yaw, z))
-
+__all__ = ["CAMERA_CLEARANCE", "Scene", "clearance", "make_scene"]
 
 def _front_mats(face: int, body: int) -> tuple[int, int, int, int, int, int]:
     """Materials with ``face`` on the local +y face (the one looking into the room) and ``body`` elsewhere."""
@@ -250,7 +43,7 @@ def _front_mats(face: int, body: int) -> tuple[int, int, int, int, int, int]:
 
 
 # ----------------------------------------------------------------------------- furniture
-def _cabinet(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
+def _cabinet(b: Builder, w: WallFrame, a0: float, width: float) -> None:
     r = b.rng
     d = r.uniform(0.4, 0.55)
     h = r.uniform(0.7, 1.0)
@@ -261,7 +54,7 @@ def _cabinet(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
     w.support(a0 + width / 2, d / 2, width / 2, d / 2, h)
 
 
-def _bookshelf(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
+def _bookshelf(b: Builder, w: WallFrame, a0: float, width: float) -> None:
     r = b.rng
     d = r.uniform(0.28, 0.4)
     h = r.uniform(1.5, 2.1)
@@ -272,7 +65,7 @@ def _bookshelf(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
     b.interest.append(np.append(w.xy(a0 + width / 2, d), h * 0.5))
 
 
-def _desk(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
+def _desk(b: Builder, w: WallFrame, a0: float, width: float) -> None:
     r = b.rng
     d = r.uniform(0.55, 0.65)
     h = r.uniform(0.72, 0.77)
@@ -300,7 +93,7 @@ def _desk(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
         w.support(a0 + width / 2, d / 2, width / 2, d / 2, h)
 
 
-def _sofa(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
+def _sofa(b: Builder, w: WallFrame, a0: float, width: float) -> None:
     r = b.rng
     d = r.uniform(0.6, WALL_BAND)
     fabric = b.material("fabric", scale=(0.4, 0.9))
@@ -334,7 +127,7 @@ def _sofa(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
     b.interest.append(np.append(w.xy(a0 + width / 2, d / 2), seat_h))
 
 
-def _plant(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
+def _plant(b: Builder, w: WallFrame, a0: float, width: float) -> None:
     """A narrow item: a floor lamp (pole and glowing shade), a bin, or a stack of boxes."""
     r = b.rng
     c = w.xy(a0 + width / 2, 0.28)
@@ -375,7 +168,7 @@ def _plant(b: _Builder, w: _WallFrame, a0: float, width: float) -> None:
         b.interest.append(np.array([c[0], c[1], z / 2]))
 
 
-def _door(b: _Builder, w: _WallFrame, a0: float, width: float, H: float) -> None:
+def _door(b: Builder, w: WallFrame, a0: float, width: float, H: float) -> None:
     r = b.rng
     h = min(H - 0.2, r.uniform(2.0, 2.15))
     wood = b.material("furniture", scale=(0.8, 1.5))
@@ -384,7 +177,7 @@ def _door(b: _Builder, w: _WallFrame, a0: float, width: float, H: float) -> None
     w.box(a0 + width - 0.1, 0.06, 1.0, 0.03, 0.03, 0.01, knob, "knob")
 
 
-def _wall_decor(b: _Builder, w: _WallFrame, a: float, z: float, kind: str) -> None:
+def _wall_decor(b: Builder, w: WallFrame, a: float, z: float, kind: str) -> None:
     """A poster / picture, a whiteboard or a window centred at (a, z) on the wall."""
     r = b.rng
     if kind == "window":
@@ -407,29 +200,10 @@ def _wall_decor(b: _Builder, w: _WallFrame, a: float, z: float, kind: str) -> No
 
 
 # ----------------------------------------------------------------------------- tabletop objects
-def lying_book(
-    b: _Builder, c: np.ndarray, sx: float, sy: float, z: float, yaw: float, jitter: float
-) -> float:
-    """One book lying flat on z at c (2,), half sizes sx, sy, turned up to ``jitter`` rad from ``yaw``;
-    returns its thickness (1.5-5 cm)."""
-    r = b.rng
-    t = r.uniform(0.015, 0.05)
-    cover = b.material("book", mode="fit")
-    pages = b.material("object", scale=(0.2, 0.4))
-    b.box(
-        [c[0], c[1], z + t / 2],
-        [sx, sy, t / 2],
-        yaw + r.uniform(-jitter, jitter),
-        (pages, pages, pages, pages, cover, cover),
-        "book",
-    )
-    return t
-
-
-def _tabletop(b: _Builder, support, count: int) -> None:
+def _tabletop(b: Builder, support, count: int) -> None:
     center, hx, hy, yaw, z = support
     r = b.rng
-    R = _rot2(yaw)
+    R = rot2(yaw)
     placed: list[tuple[np.ndarray, float]] = []
     for _ in range(count * 6):
         if len(placed) >= count:
@@ -478,7 +252,7 @@ def _tabletop(b: _Builder, support, count: int) -> None:
 
 
 # ----------------------------------------------------------------------------- central group
-def _central(b: _Builder, x0: float, y0: float, x1: float, y1: float) -> None:
+def _central(b: Builder, x0: float, y0: float, x1: float, y1: float) -> None:
     r = b.rng
     cw, ch = x1 - x0, y1 - y0
     if cw < 0.5 or ch < 0.4:
@@ -500,7 +274,7 @@ def _central(b: _Builder, x0: float, y0: float, x1: float, y1: float) -> None:
     top_mat = b.material("furniture", scale=(0.6, 1.2))
     leg_mat = b.material("furniture", scale=(0.3, 0.6))
     yaw = r.uniform(-0.12, 0.12)
-    R = _rot2(yaw)
+    R = rot2(yaw)
     # rug under the group
     rug = b.material(r.choice(["fabric", "floor"]), scale=(0.8, 1.6))
     rw, rd = min(cw / 2, tw / 2 + r.uniform(0.3, 0.8)), min(ch / 2, td / 2 + r.uniform(0.3, 0.8))
@@ -531,33 +305,17 @@ def _central(b: _Builder, x0: float, y0: float, x1: float, y1: float) -> None:
             off = (tw / 2 + 0.22) if sx else (td / 2 + 0.22)
             p = np.array([cx, cy]) + R @ np.array([sx * off, sy * off])
             cyaw = yaw + math.atan2(-sy, -sx) + r.uniform(-0.25, 0.25)  # local +x faces the table
-            _chair(b, p, cyaw, seat, frame)
-
-
-def _chair(b: _Builder, p: np.ndarray, yaw: float, seat: int, frame: int) -> None:
-    r = b.rng
-    s = r.uniform(0.2, 0.23)
-    sh = r.uniform(0.43, 0.48)
-    R = _rot2(yaw)
-    b.box([p[0], p[1], sh], [s, s, 0.025], yaw, seat, "chair-seat")
-    for lx in (-1, 1):
-        for ly in (-1, 1):
-            q = p + R @ np.array([lx * (s - 0.03), ly * (s - 0.03)])
-            b.box([q[0], q[1], (sh - 0.025) / 2], [0.018, 0.018, (sh - 0.025) / 2], yaw, frame, "leg")
-    bh = r.uniform(0.35, 0.45)
-    q = p + R @ np.array([-s + 0.02, 0.0])
-    b.box([q[0], q[1], sh + 0.025 + bh / 2], [0.02, s, bh / 2], yaw, seat, "chair-back")
-    b.footprints.append(Footprint(p.copy(), s, s, yaw, False, sh + bh))
+            chair(b, p, cyaw, seat, frame)
 
 
 # ----------------------------------------------------------------------------- scene
 def make_scene(seed: int, name: str = "synth-000", role: str = "train", clutter: int = 0) -> Scene:
     """A random room for ``seed``; ``role`` "test" uses only the test textures (see textures.py);
-    ``clutter`` > 0 adds the shelves, relief and floor objects of grip.synth.clutter (its own random stream:
-    the base room is the same for every level)."""
+    ``clutter`` > 0 adds the shelves, relief and floor objects of grip.data.synth.clutter (its own random
+    stream: the base room is the same for every level)."""
     split = "test" if role == "test" else "train"
     r = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE2E]))
-    b = _Builder(r, split)
+    b = Builder(r, split)
     Lx, Ly = r.uniform(4.4, 6.8), r.uniform(3.9, 5.8)
     if r.uniform() < 0.5:
         Lx, Ly = Ly, Lx
@@ -580,11 +338,11 @@ def make_scene(seed: int, name: str = "synth-000", role: str = "train", clutter:
     )  # x=0, x=Lx, y=0, y=Ly, floor, ceiling
 
     # wall furniture and decorations
-    frames = _walls(Lx, Ly)
+    frames = wall_segments(Lx, Ly)
     door_wall = int(r.integers(4))
     window_wall = int(r.integers(4)) if r.uniform() < 0.6 else -1
     for wi, (origin, yaw, length) in enumerate(frames):
-        w = _WallFrame(b, origin, yaw)
+        w = WallFrame(b, origin, yaw)
         tall: list[tuple[float, float, float]] = []  # (a0, a1, top) of items standing on this wall
         a = CORNER + r.uniform(0.0, 0.3)
         end = length - CORNER
@@ -676,8 +434,6 @@ def make_scene(seed: int, name: str = "synth-000", role: str = "train", clutter:
     ambient = (amb * r.uniform(0.95, 1.05), amb, amb * r.uniform(0.95, 1.1))
 
     if clutter:
-        from grip.synth.clutter import add_clutter  # clutter builds on this module's parts
-
         add_clutter(b, (Lx, Ly, H), (x0, y0, x1, y1), seed, clutter)
     interest = b.interest or [np.array([Lx / 2, Ly / 2, 0.8])]
     return Scene(

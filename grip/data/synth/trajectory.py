@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from grip.data.synth.scene import CAMERA_CLEARANCE, Scene, clearance
 from grip.geometry import rotation_angle_deg
-from grip.synth.scene import CAMERA_CLEARANCE, Scene, clearance
 
 STEP_T = (0.010, 0.030)  # metres per frame
 STEP_R = (0.5, 2.0)  # degrees per frame

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from grip.datasets import RGBDSequence, Scene, read_7scenes
+from grip.data.datasets import RGBDSequence, Scene, read_7scenes
 from grip.geometry import backproject_depth, transform_points
 from grip.io import read_depth, read_image, write_image
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from grip.synth import textures as tx
-from grip.synth.scene import Scene
+from grip.data.synth import textures as tx
+from grip.data.synth.parts import Scene
 
 NEAR = 0.02
 ESM_K = 20.0  # exponential shadow map sharpness (1/m)

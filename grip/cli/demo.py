@@ -1,9 +1,9 @@
 """``make demo``: the user's tour, end to end on this machine.
 
-1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.synth``; draw its contact sheet;
+1. render a small synthetic indoor scene (7-Scenes layout) with ``grip.data.synth``; draw its contact sheet;
 2. build image/fragment pairs with the benchmark builder;
-3. start the HTTP service (``grip serve``, the shipped bundle grip.bundle.DEFAULT_BUNDLE or ``--bundle``) on
-   127.0.0.1 and wait for ``/readyz``;
+3. start the HTTP service (``grip serve``, the shipped bundle grip.runtime.bundle.DEFAULT_BUNDLE or
+   ``--bundle``) on 127.0.0.1 and wait for ``/readyz``;
 4. register through HTTP (grip.client) a synthetic test pair and a real SUN3D pair (tests/fixtures/real: the
    image of frame 936 against the fused depth of frames 935 and 937); print the pose, its error against the
    ground truth and the latency; write the visualisation PNGs (matches: inliers green, outliers red; the
@@ -26,34 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-SUN3D = ROOT / "tests" / "fixtures" / "real" / "sun3d-studyroom"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def sun3d_pair(
-    frames: tuple[int, int, int] = (935, 936, 937),
-) -> tuple[Path, np.ndarray, np.ndarray, np.ndarray]:
-    """(image path, cloud (N, 3) world frame, K, T_camera_from_cloud): the middle frame's image against the
-    depth of the other two fused in the SUN3D world frame (every 2nd pixel)."""
-    from grip import geometry, io
-
-    K = io.parse_intrinsics(str(SUN3D / "camera-intrinsics.txt"))
-    seq = SUN3D / "seq-01"
-    parts = []
-    for f in (frames[0], frames[2]):
-        depth = io.read_depth(seq / f"frame-{f:06d}.depth.png")[::2, ::2]
-        pts, _ = geometry.backproject_depth(depth, geometry.scale_intrinsics(K, 2))
-        world_from_camera = io.read_matrix(seq / f"frame-{f:06d}.pose.txt", (4, 4))
-        parts.append(geometry.transform_points(world_from_camera, pts))
-    cloud = np.concatenate(parts).astype(np.float32)
-    world_from_camera = io.read_matrix(seq / f"frame-{frames[1]:06d}.pose.txt", (4, 4))
-    return seq / f"frame-{frames[1]:06d}.color.png", cloud, K, geometry.invert_pose(world_from_camera)
 
 
 def _pose_error(T_gt: np.ndarray, pose: dict | None, cloud: np.ndarray) -> str:
@@ -102,8 +81,9 @@ def register_over_http(client, name: str, image: Path, cloud: np.ndarray, K: np.
 
 def serve_and_register(bench: Path, bundle: Path, out: Path, port: int | None = None) -> list[dict]:
     """Steps 3-5: the service as a subprocess, two registrations over HTTP, the service stopped by PID."""
-    from grip.benchmark import load_pairs
     from grip.client import Client
+    from grip.data.benchmark import load_pairs
+    from grip.data.samples import sun3d_pair
 
     port = port or _free_port()
     url = f"http://127.0.0.1:{port}"
@@ -152,9 +132,9 @@ def serve_and_register(bench: Path, bundle: Path, out: Path, port: int | None = 
 def _register_first_pair(bench: Path, bundle: Path) -> None:
     """Without the serve extra: register the first test pair in-process with the engine ``grip register``
     uses (torch-free) and print the pose error against the ground truth."""
-    from grip.benchmark import load_pairs
-    from grip.engine import Registrar
-    from grip.response import registration_json
+    from grip.data.benchmark import load_pairs
+    from grip.runtime.engine import Registrar
+    from grip.runtime.response import registration_json
 
     pairs = load_pairs(bench, "test")
     if not pairs:
@@ -172,7 +152,7 @@ def _register_first_pair(bench: Path, bundle: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m grip.demo", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m grip.cli.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "runs" / "demo"))
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--size", default="320x240")
@@ -181,11 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from grip import io
-    from grip.benchmark import prepare_benchmark
-    from grip.bundle import DEFAULT_BUNDLE
-    from grip.synth import generate
-    from grip.synth.generate import parse_size
-    from grip.synth.preview import contact_sheet
+    from grip.data.benchmark import prepare_benchmark
+    from grip.data.synth import generate
+    from grip.data.synth.generate import parse_size
+    from grip.data.synth.preview import contact_sheet
+    from grip.runtime.bundle import DEFAULT_BUNDLE
 
     out = Path(args.out)
     data, bench = out / "synth", out / "bench"

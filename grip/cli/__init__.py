@@ -2,7 +2,7 @@
 
 A command module provides ``add_arguments(parser)`` and ``run(args) -> int``. Only ``train``,
 ``export`` and ``serve`` reach up into ``model/``, ``export/`` or ``service/`` (DESIGN §2), and ``eval`` /
-``register`` with ``--checkpoint`` (grip.commands_eval / grip.commands_register run the torch model then;
+``register`` with ``--checkpoint`` (grip.cli.evaluate / grip.cli.register run the torch model then;
 with ``--bundle`` they are torch-free);
 ``bench splat`` also times the torch op and therefore needs the ``train`` extra.
 """
@@ -20,13 +20,16 @@ PROJECT_PACKAGES = ("grip", "model", "export", "service", "tools")
 
 # (command words) -> (module, one-line help)
 COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
-    ("data", "synth"): ("grip.synth.command", "render synthetic indoor RGB-D sequences (7-Scenes layout)"),
+    ("data", "synth"): (
+        "grip.data.synth.command",
+        "render synthetic indoor RGB-D sequences (7-Scenes layout)",
+    ),
     ("data", "preview"): (
-        "grip.synth.preview",
+        "grip.data.synth.preview",
         "draw a contact sheet (colour, depth, trajectory) of a dataset",
     ),
     ("data", "prepare"): (
-        "grip.benchmark",
+        "grip.data.benchmark",
         "build image/fragment pairs and metadata JSONL from RGB-D sequences",
     ),
     ("bench", "pose"): (
@@ -38,29 +41,29 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str]] = {
         "benchmark the Gaussian splatter: NumPy, torch, split ONNX graph",
     ),
     ("bench", "pipeline"): (
-        "grip.bench_pipeline",
+        "grip.cli.bench_pipeline",
         "time one registration per step: the ONNX bundle against torch eager, median / p90",
     ),
-    ("bench", "synth"): ("grip.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
+    ("bench", "synth"): ("grip.data.synth.bench", "measure synthetic-data rendering speed (frames/s)"),
     ("train",): ("model.commands_train", "train stage 1 or 2 on a benchmark (needs the train extra)"),
     ("export",): (
         "export.bundle",
         "export a checkpoint to an ONNX bundle (graphs + manifest.json + model card; needs the train extra)",
     ),
     ("eval",): (
-        "grip.commands_eval",
+        "grip.cli.evaluate",
         "evaluate a checkpoint or bundle: per-scene IR / FMR / RR / RRE / RTE",
     ),
     ("register",): (
-        "grip.commands_register",
+        "grip.cli.register",
         "register an image with a point cloud: pose and 2D-3D correspondences (JSON)",
     ),
     ("serve",): (
-        "grip.commands_serve",
+        "grip.cli.serve",
         "run the HTTP registration service (POST /register; needs the serve extra)",
     ),
     ("loadtest",): (
-        "grip.loadtest",
+        "grip.loadtest.command",
         "load-test a local service: latency, throughput, stage timings, RSS soak (serve extra)",
     ),
 }

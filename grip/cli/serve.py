@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from grip.bundle import load_bundle
+    from grip.runtime.bundle import load_bundle
     from service.server import run as serve  # the one reach into service/
     from service.settings import Settings
 

@@ -5,14 +5,15 @@ checkpoint), ``grip eval``'s per-pair poses and the HTTP service all call :func:
      "quaternion_wxyz"} | null, "num_correspondences", "num_inliers", "inlier_ratio",
      "correspondences": {"pixels", "points", "scores", "inlier"}, "stage1": {"pose", "num_correspondences",
      "num_inliers"} | null, "stage2": {"initial_pose", "initial_pose_inliers", "kept_initial_pose",
-     "hypotheses", "chosen_hypothesis"} | null, "timings_ms": {grip.pipeline.TIMING_KEYS}, "model": {"name",
-     "version", "sha256", "stage"}}
+     "hypotheses", "chosen_hypothesis"} | null, "timings_ms": {grip.runtime.pipeline.TIMING_KEYS}, "model":
+     {"name", "version", "sha256", "stage"}}
 
 ``pose`` is null unless the registration passed the acceptance rule (docs/engine.md); ``num_inliers`` and
 ``inlier_ratio`` are those of the final PnP either way. ``stage1`` is stage 1's PnP (T0), null when an
 initial pose was given. ``stage2`` (an extra beside DESIGN §5's fields; null when stage 2 did not run) is
 the T0 the reported result was refined from, its inliers on stage 2's correspondences, whether it was kept
-as the pose (grip.pipeline.keep_initial_pose), and how many T0 hypotheses stage 2 refined / which one won.
+as the pose (grip.runtime.pipeline.keep_initial_pose), and how many T0 hypotheses stage 2 refined / which one
+won.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from grip import geometry
-from grip.pipeline import TIMING_KEYS, Registration, StageResult
+from grip.runtime.pipeline import TIMING_KEYS, Registration, StageResult
 
 
 def pose_json(T: np.ndarray | None) -> dict[str, Any] | None:
@@ -81,8 +82,8 @@ def registration_json(
     max_correspondences: int | None = None,
     extra_timings: dict[str, float | None] | None = None,
 ) -> dict[str, Any]:
-    """The response dict of a :class:`grip.pipeline.Registration` (module doc). ``extra_timings`` (e.g. the
-    caller's ``decode`` and ``total``) override the registration's."""
+    """The response dict of a :class:`grip.runtime.pipeline.Registration` (module doc). ``extra_timings``
+    (e.g. the caller's ``decode`` and ``total``) override the registration's."""
     timings = {k: reg.timings_ms.get(k) for k in TIMING_KEYS}
     timings.update(extra_timings or {})
     out: dict[str, Any] = {"success": bool(reg.success)}

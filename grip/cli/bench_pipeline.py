@@ -3,14 +3,15 @@
 step, the ONNX bundle against the same model in torch eager, in the same run.
 
 Each ``BENCH[:I]`` is pair I (default 0) of ``BENCH/metadata/test.jsonl``; every run reads its image and
-cloud files (``decode``), then registers them with the bundle (grip.engine.Registrar) and with the torch
-checkpoint (model.commands_register.registration_with_checkpoint; default: the bundle's checkpoint beside it
-under weights/, the one upward reach of this command, skipped with ``--no-torch``), the two alternating run by
-run so both see the same machine load. ``--t0 gt`` gives stage 2 the ground truth as initial pose (stage 1's
-matching and PnP skipped), so an untrained stage 1 cannot stop the pipeline before stage 2.
+cloud files (``decode``), then registers them with the bundle (grip.runtime.engine.Registrar) and with the
+torch checkpoint (model.commands_register.registration_with_checkpoint; default: the bundle's checkpoint
+beside it under weights/, the one upward reach of this command, skipped with ``--no-torch``), the two
+alternating run by run so both see the same machine load. ``--t0 gt`` gives stage 2 the ground truth as
+initial pose (stage 1's matching and PnP skipped), so an untrained stage 1 cannot stop the pipeline before
+stage 2.
 
-Reported per pair and engine: median and p90 (ms) of every step of grip.pipeline.TIMING_KEYS that ran, and
-torch / bundle of the total median. Set the threads with ``--threads`` (onnxruntime intra-op and torch).
+Reported per pair and engine: median and p90 (ms) of every step of grip.runtime.pipeline.TIMING_KEYS that ran,
+and torch / bundle of the total median. Set the threads with ``--threads`` (onnxruntime intra-op and torch).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
-from grip.pipeline import TIMING_KEYS
+from grip.runtime.pipeline import TIMING_KEYS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -74,9 +75,9 @@ def _default_checkpoint(bundle_dir: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from grip import io
-    from grip.benchmark import load_pairs
-    from grip.bundle import DEFAULT_BUNDLE
-    from grip.engine import Registrar
+    from grip.data.benchmark import load_pairs
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+    from grip.runtime.engine import Registrar
 
     bundle_dir = DEFAULT_BUNDLE if args.bundle is None else args.bundle
     registrar = Registrar(bundle_dir, intra_op_threads=args.threads)

@@ -27,7 +27,7 @@ T_camera_from_cloud, overlap, + depth_scale, sequence, image_frame, cloud_sequen
 cloud_points, depth_error; paths relative to BENCH), colour images copied and depth re-encoded as 16-bit
 millimetres (invalid and beyond ``max_depth`` = 0) under ``BENCH/images/<scene>/<sequence>/``, and
 ``BENCH/summary.json``. ``depth_error`` is a ground-truth sanity check: the median |z - depth| (metres) of
-the fragment projected into the image (:func:`grip.fusion.projection_depth_error`); sensor noise and pose
+the fragment projected into the image (:func:`grip.data.fusion.projection_depth_error`); sensor noise and pose
 error of the dataset set its floor.
 
 Splits (``--split-by``): ``files`` = 7-Scenes TrainSplit.txt / TestSplit.txt (test = TestSplit sequences;
@@ -55,7 +55,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from grip import datasets, fusion, geometry, io
+from grip.data import datasets, fusion
+from grip import geometry, io
 from grip.errors import GripInputError
 
 SPLITS = ("train", "val", "test")

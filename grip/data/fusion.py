@@ -113,7 +113,7 @@ def fuse_depths(
 
 
 def fuse_frames(frames: Sequence, voxel: float = DEFAULT_VOXEL) -> tuple[np.ndarray, np.ndarray]:
-    """Fuse :class:`grip.datasets.FrameRef` records into a fragment in the first frame's camera frame.
+    """Fuse :class:`grip.data.datasets.FrameRef` records into a fragment in the first frame's camera frame.
 
     Returns (points (M,3) float32, T_world_from_fragment (4,4) = the first frame's camera-to-world pose).
     Depth maps are read one at a time.

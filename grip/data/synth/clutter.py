@@ -22,17 +22,17 @@ import math
 
 import numpy as np
 
-from grip.synth import textures as tx
-from grip.synth.scene import (
+from grip.data.synth import textures as tx
+from grip.data.synth.parts import (
     WALL_BAND,
+    Builder,
     Footprint,
     Material,
-    _Builder,
-    _chair,
-    _rot2,
-    _WallFrame,
-    _walls,
+    WallFrame,
+    chair,
     lying_book,
+    rot2,
+    wall_segments,
 )
 
 LEVELS = (0, 1)  # 0: the base rooms of generator 1.0.0; 1: this module's clutter
@@ -42,7 +42,7 @@ LEVELS = (0, 1)  # 0: the base rooms of generator 1.0.0; 1: this module's clutte
 def rect(center: np.ndarray, hx: float, hy: float, yaw: float) -> np.ndarray:
     """Corners (4,2) of the rectangle with centre (2,), half sizes hx, hy and yaw (rad) in the floor plane."""
     s = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * np.array([hx, hy])
-    return np.asarray(center, dtype=np.float64)[:2] + s @ _rot2(yaw).T
+    return np.asarray(center, dtype=np.float64)[:2] + s @ rot2(yaw).T
 
 
 def rects_overlap(a: np.ndarray, b: np.ndarray) -> bool:
@@ -64,7 +64,7 @@ class Space:
     bounding square), so composite parts built with the builder's helpers are tracked as they are added.
     """
 
-    def __init__(self, b: _Builder, size: tuple[float, float, float]):
+    def __init__(self, b: Builder, size: tuple[float, float, float]):
         self.b, self.size = b, size
         self.solids: list[tuple[np.ndarray, float, float]] = []
         self._boxes = self._cyls = 0
@@ -102,7 +102,7 @@ class Space:
 
 
 # ----------------------------------------------------------------------------- materials
-def _green(b: _Builder) -> int:
+def _green(b: Builder) -> int:
     r = b.rng
     tint = tx.hsv_color(r.uniform(0.22, 0.4), r.uniform(0.45, 0.8), r.uniform(0.35, 0.75))
     name = b.pick(r.choice(["fabric", "floor"]))
@@ -112,7 +112,7 @@ def _green(b: _Builder) -> int:
 
 
 # ----------------------------------------------------------------------------- wall relief
-def _free_runs(space: Space, w: _WallFrame, length: float, n0: float, n1: float, z0: float, z1: float):
+def _free_runs(space: Space, w: WallFrame, length: float, n0: float, n1: float, z0: float, z1: float):
     """Intervals (a0, a1) along a wall, at least 0.15 m long, where the strip n0..n1 x z0..z1 is free."""
     step = 0.05
     runs, start = [], None
@@ -128,7 +128,7 @@ def _free_runs(space: Space, w: _WallFrame, length: float, n0: float, n1: float,
     return [(a0, a1) for a0, a1 in runs if a1 - a0 >= 0.15]
 
 
-def _strip(b: _Builder, space: Space, walls, z0: float, z1: float, depth: float, kind: str) -> None:
+def _strip(b: Builder, space: Space, walls, z0: float, z1: float, depth: float, kind: str) -> None:
     """A board along every wall at height z0..z1 and ``depth`` deep, interrupted by whatever stands there."""
     mat = b.material(b.rng.choice(["furniture", "wall"]), scale=(0.3, 0.6))
     for w, length in walls:
@@ -137,7 +137,7 @@ def _strip(b: _Builder, space: Space, walls, z0: float, z1: float, depth: float,
         space.sync()
 
 
-def _pilaster(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> None:
+def _pilaster(b: Builder, space: Space, w: WallFrame, length: float, H: float) -> None:
     r = b.rng
     ha, hn = r.uniform(0.12, 0.25), r.uniform(0.03, 0.08)
     for _ in range(12):
@@ -149,7 +149,7 @@ def _pilaster(b: _Builder, space: Space, w: _WallFrame, length: float, H: float)
             return
 
 
-def _panel(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> None:
+def _panel(b: Builder, space: Space, w: WallFrame, length: float, H: float) -> None:
     """A framed panel: a slab 1.5-4 cm proud of the wall with a 2-cm frame standing 1 cm further out."""
     r = b.rng
     ha, hz = r.uniform(0.2, 0.6), r.uniform(0.15, 0.45)
@@ -172,7 +172,7 @@ def _panel(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) ->
         return
 
 
-def _radiators(b: _Builder, space: Space, walls) -> None:
+def _radiators(b: Builder, space: Space, walls) -> None:
     """A radiator with fins under every window (where the wall below it is free)."""
     r = b.rng
     for w, _length in walls:
@@ -207,7 +207,7 @@ def _radiators(b: _Builder, space: Space, walls) -> None:
 
 
 # ----------------------------------------------------------------------------- shelves
-def _shelf_items(b: _Builder, w: _WallFrame, a0: float, a1: float, n1: float, z: float, max_h: float) -> None:
+def _shelf_items(b: Builder, w: WallFrame, a0: float, a1: float, n1: float, z: float, max_h: float) -> None:
     """Fill a board (along-wall a0..a1, from the wall to depth n1, top at z) with standing books, boxes and
     jars of varied height and depth, no taller than ``max_h``."""
     r = b.rng
@@ -277,7 +277,7 @@ def _shelf_items(b: _Builder, w: _WallFrame, a0: float, a1: float, n1: float, z:
     b.interest.append(np.append(w.xy((a0 + a1) / 2, n1 / 2), z + max_h / 2))
 
 
-def _wall_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> None:
+def _wall_shelf(b: Builder, space: Space, w: WallFrame, length: float, H: float) -> None:
     r = b.rng
     ha, d, t = r.uniform(0.3, 0.8), r.uniform(0.18, 0.3), r.uniform(0.02, 0.04)
     clear = 0.3
@@ -295,7 +295,7 @@ def _wall_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: floa
         return
 
 
-def _open_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: float) -> None:
+def _open_shelf(b: Builder, space: Space, w: WallFrame, length: float, H: float) -> None:
     """A free-standing open shelf unit (sides, 3-5 boards, sometimes a back) against the wall, filled."""
     r = b.rng
     ha, d = r.uniform(0.3, 0.55), r.uniform(0.28, 0.4)
@@ -332,7 +332,7 @@ def _open_shelf(b: _Builder, space: Space, w: _WallFrame, length: float, H: floa
 
 
 # ----------------------------------------------------------------------------- floor objects
-def _cartons(b: _Builder, c: np.ndarray, s: float, yaw: float) -> float:
+def _cartons(b: Builder, c: np.ndarray, s: float, yaw: float) -> float:
     """A stack of 1-4 cartons (bottom half size ``s``), each turned its own way; returns the top height."""
     r = b.rng
     z = 0.0
@@ -352,7 +352,7 @@ def _cartons(b: _Builder, c: np.ndarray, s: float, yaw: float) -> float:
     return z
 
 
-def _plant(b: _Builder, c: np.ndarray, spread: float) -> float:
+def _plant(b: Builder, c: np.ndarray, spread: float) -> float:
     """A pot, a stem and leaf slabs around it up to 0.5-1.5 m; returns the height."""
     r = b.rng
     pr, ph = r.uniform(0.09, 0.16), r.uniform(0.18, 0.4)
@@ -367,12 +367,12 @@ def _plant(b: _Builder, c: np.ndarray, spread: float) -> float:
         z = r.uniform(ph + 0.35 * (top - ph), top)
         L = r.uniform(0.35, 0.5) * spread
         yaw = r.uniform(0, 2 * math.pi)
-        p = c + _rot2(yaw) @ np.array([L, 0.0])
+        p = c + rot2(yaw) @ np.array([L, 0.0])
         b.box([p[0], p[1], z], [L, r.uniform(0.025, 0.07), r.uniform(0.004, 0.012)], yaw, leaf, "leaf")
     return top
 
 
-def _stool(b: _Builder, c: np.ndarray, yaw: float) -> float:
+def _stool(b: Builder, c: np.ndarray, yaw: float) -> float:
     r = b.rng
     rad, h = r.uniform(0.14, 0.2), r.uniform(0.42, 0.65)
     seat, leg = (
@@ -381,12 +381,12 @@ def _stool(b: _Builder, c: np.ndarray, yaw: float) -> float:
     )
     b.cylinder(c[0], c[1], rad, h - 0.035, h, (seat, seat, seat), "stool-seat")
     for k in range(int(r.integers(3, 5))):
-        p = c + _rot2(yaw + k * 2 * math.pi / 4) @ np.array([rad * 0.7, 0.0])
+        p = c + rot2(yaw + k * 2 * math.pi / 4) @ np.array([rad * 0.7, 0.0])
         b.box([p[0], p[1], (h - 0.035) / 2], [0.014, 0.014, (h - 0.035) / 2], yaw, leg, "leg")
     return h
 
 
-def _floor_object(b: _Builder, space: Space, c: np.ndarray, yaw: float, kinds: list[str]) -> bool:
+def _floor_object(b: Builder, space: Space, c: np.ndarray, yaw: float, kinds: list[str]) -> bool:
     """One floor object of a random kind at ``c`` (2,) if its bounding box is free; adds its footprint."""
     r = b.rng
     kind = str(r.choice(kinds))
@@ -406,7 +406,7 @@ def _floor_object(b: _Builder, space: Space, c: np.ndarray, yaw: float, kinds: l
     elif kind == "stool":
         h = _stool(b, c, yaw)
     elif kind == "chair":
-        _chair(
+        chair(
             b,
             c,
             yaw,
@@ -425,12 +425,12 @@ def _floor_object(b: _Builder, space: Space, c: np.ndarray, yaw: float, kinds: l
     return True
 
 
-def _more_on_support(b: _Builder, space: Space, support, count: int) -> None:
+def _more_on_support(b: Builder, space: Space, support, count: int) -> None:
     """Up to ``count`` more objects (boxes, jars, book piles, each its own yaw) on a table / desk / cabinet
     top, each placed only where nothing stands yet."""
     center, hx, hy, yaw, z = support
     r = b.rng
-    R = _rot2(yaw)
+    R = rot2(yaw)
     for _ in range(count):
         for _try in range(8):
             sx, sy, h = r.uniform(0.03, 0.12), r.uniform(0.03, 0.1), r.uniform(0.04, 0.32)
@@ -460,7 +460,7 @@ def _more_on_support(b: _Builder, space: Space, support, count: int) -> None:
             break
 
 
-def _ceiling_beams(b: _Builder, space: Space, Lx: float, Ly: float, H: float) -> None:
+def _ceiling_beams(b: Builder, space: Space, Lx: float, Ly: float, H: float) -> None:
     r = b.rng
     along_x = r.uniform() < 0.5
     span, across = (Lx, Ly) if along_x else (Ly, Lx)
@@ -478,7 +478,7 @@ def _ceiling_beams(b: _Builder, space: Space, Lx: float, Ly: float, H: float) ->
 
 
 # ----------------------------------------------------------------------------- entry point
-def add_clutter(b: _Builder, size: tuple[float, float, float], centre_box, seed: int, level: int = 1) -> None:
+def add_clutter(b: Builder, size: tuple[float, float, float], centre_box, seed: int, level: int = 1) -> None:
     """Add the clutter of ``level`` (see LEVELS) to the room in ``b`` (room box ``size``, central area
     ``centre_box`` = x0, y0, x1, y1), drawing from a random stream of its own seeded by ``seed``."""
     if level not in LEVELS:
@@ -490,7 +490,7 @@ def add_clutter(b: _Builder, size: tuple[float, float, float], centre_box, seed:
     b.rng = r = np.random.default_rng(np.random.SeedSequence([int(seed), 0xC1A77E, level]))
     try:
         space = Space(b, size)
-        walls = [(_WallFrame(b, o, y), length) for o, y, length in _walls(Lx, Ly)]
+        walls = [(WallFrame(b, o, y), length) for o, y, length in wall_segments(Lx, Ly)]
         _radiators(b, space, walls)
         for w, length in walls:
             for _ in range(int(r.integers(1, 4))):

@@ -2,11 +2,12 @@
 initial_pose=None, **options) -> Registration`` (onnxruntime + NumPy + SciPy).
 
 Data flow (DESIGN §6): image resize with K scaled, cloud validation, voxel pyramid and patches
-(grip.preprocess) -> stage-1 graph (onnxruntime) -> coarse + fine matching and PnP-RANSAC (grip.pipeline)
--> T0 -> stage-2 graph split at its ``grip::GaussianSplat`` node (grip.onnx_split: onnxruntime, the NumPy
-splat kernel, onnxruntime) -> matching -> PnP (score-guided RANSAC with T0 as its first hypothesis, or the
-weighted solver) -> the acceptance rule. ``initial_pose`` enters at T0 (stage 1's matching and PnP are
-skipped; its network still runs, stage 2 builds on its features). A stage-1 bundle stops after stage 1.
+(grip.runtime.preprocess) -> stage-1 graph (onnxruntime) -> coarse + fine matching and PnP-RANSAC
+(grip.runtime.pipeline) -> T0 -> stage-2 graph split at its ``grip::GaussianSplat`` node
+(grip.runtime.onnx_split: onnxruntime, the NumPy splat kernel, onnxruntime) -> matching -> PnP (score-guided
+RANSAC with T0 as its first hypothesis, or the weighted solver) -> the acceptance rule. ``initial_pose``
+enters at T0 (stage 1's matching and PnP are skipped; its network still runs, stage 2 builds on its
+features). A stage-1 bundle stops after stage 1.
 
 Sessions are created once per Registrar; ``register`` keeps no state between calls and may be called from
 several threads at once. Results are deterministic for a ``seed`` (the PnP's).
@@ -22,11 +23,12 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from grip import geometry, preprocess
-from grip.bundle import DEFAULT_BUNDLE, Bundle, load_bundle
+from grip import geometry
 from grip.errors import GripInputError
-from grip.onnx_split import SplitSession
-from grip.pipeline import (
+from grip.runtime import preprocess
+from grip.runtime.bundle import DEFAULT_BUNDLE, Bundle, load_bundle
+from grip.runtime.onnx_split import SplitSession
+from grip.runtime.pipeline import (
     Registration,
     StageResult,
     check_hypotheses,
@@ -37,8 +39,8 @@ from grip.pipeline import (
     refine_result,
     stage1_hypotheses,
 )
-from grip.preprocess import Prepared
-from grip.spec import InferenceSpec
+from grip.runtime.preprocess import Prepared
+from grip.runtime.spec import InferenceSpec
 
 FEATURES = ("img_feats_c", "pcd_feats_c", "img_feats_f", "pcd_feats_f")
 SOLVERS = {
@@ -71,7 +73,7 @@ def solver_method(solver: str | None) -> str | None:
 
 class Registrar:
     """Registration with an ONNX bundle (module doc). ``bundle_dir`` None: the shipped bundle
-    (grip.bundle.DEFAULT_BUNDLE); ``intra_op_threads``: onnxruntime threads per session (None: its
+    (grip.runtime.bundle.DEFAULT_BUNDLE); ``intra_op_threads``: onnxruntime threads per session (None: its
     default); ``verify``: check the files' sha256 against the manifest."""
 
     def __init__(
@@ -113,14 +115,14 @@ class Registrar:
         return self.bundle.spec
 
     def replace_pose_settings(self, **changes: Any) -> None:
-        """Change the bundle's pose settings (grip.spec.PoseSettings fields) for this Registrar, e.g.
+        """Change the bundle's pose settings (grip.runtime.spec.PoseSettings fields) for this Registrar, e.g.
         ``t0_hypothesis=False`` (grip eval --no-t0-hypothesis)."""
         spec = dataclasses.replace(self.spec, pose=dataclasses.replace(self.spec.pose, **changes))
         self.bundle = dataclasses.replace(self.bundle, spec=spec)
 
     def replace_matching_settings(self, **changes: Any) -> None:
-        """Change the bundle's matching settings (grip.matching.MatchingConfig fields) for this Registrar,
-        e.g. ``prior_radius_c=64.0, prior_radius_f=16.0`` (grip eval --prior-window)."""
+        """Change the bundle's matching settings (grip.runtime.matching.MatchingConfig fields) for this
+        Registrar, e.g. ``prior_radius_c=64.0, prior_radius_f=16.0`` (grip eval --prior-window)."""
         spec = dataclasses.replace(self.spec, matching=dataclasses.replace(self.spec.matching, **changes))
         self.bundle = dataclasses.replace(self.bundle, spec=spec)
 
@@ -197,8 +199,9 @@ class Registrar:
         t_start: float | None = None,
         hypotheses: int = 1,
     ) -> Registration:
-        """:meth:`register` from grip.preprocess.prepare's inputs; the masks are the benchmark protocol's
-        (patches / fine pixels with sensor depth, grip.preprocess.depth_masks; None: no mask)."""
+        """:meth:`register` from grip.runtime.preprocess.prepare's inputs; the masks are the benchmark
+        protocol's (patches / fine pixels with sensor depth, grip.runtime.preprocess.depth_masks; None: no
+        mask)."""
         t_start = time.perf_counter() if t_start is None else t_start
         timings = dict(timings or {})
         method = solver_method(solver)

@@ -21,9 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from grip.io import write_depth, write_image
-from grip.synth import sensor
-from grip.synth.generate import (
+from grip.data.synth import sensor
+from grip.data.synth.generate import (
     _format_matrix,
     _seed_of,
     build_scene,
@@ -31,7 +30,8 @@ from grip.synth.generate import (
     parse_size,
     sequence_poses,
 )
-from grip.synth.render import Renderer
+from grip.data.synth.render import Renderer
+from grip.io import write_depth, write_image
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -5,7 +5,7 @@ furniture and tabletop objects, textured with scikit-image's bundled photographs
 along handheld-like trajectories, with a Kinect-like depth model. CPU only (NumPy + OpenCV).
 """
 
-from grip.synth.generate import (
+from grip.data.synth.generate import (
     DEFAULT_SIZE,
     GENERATOR_VERSION,
     build_scene,

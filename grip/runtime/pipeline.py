@@ -1,6 +1,6 @@
 """The NumPy half of a registration, shared by the ONNX engine and the torch path: network features ->
-grip.matching -> grip.pnp -> a :class:`StageResult` per stage, the acceptance rule, and the
-:class:`Registration` that ``grip register``, ``grip eval`` and the service report (grip.response).
+grip.runtime.matching -> grip.pnp -> a :class:`StageResult` per stage, the acceptance rule, and the
+:class:`Registration` that ``grip register``, ``grip eval`` and the service report (grip.runtime.response).
 
 Pixel thresholds are original-image pixels, or pixels at ``pose.reference_width`` scaled to the image
 (:func:`reference_scale`). With ``pose.coarse_prior`` (ours) a coarse pose solved on the matched
@@ -23,11 +23,11 @@ import numpy as np
 
 from grip import geometry
 from grip.errors import GripInputError
-from grip.matching import Correspondences, PriorWindow, coarse_correspondences, match
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
-from grip.preprocess import Prepared, coarse_pixels, fine_pixels
-from grip.spec import Acceptance, InferenceSpec, PoseSettings
+from grip.runtime.matching import Correspondences, PriorWindow, coarse_correspondences, match
+from grip.runtime.preprocess import Prepared, coarse_pixels, fine_pixels
+from grip.runtime.spec import Acceptance, InferenceSpec, PoseSettings
 
 RANSAC_METHODS = ("score_ransac", "ransac")
 
@@ -149,8 +149,8 @@ def match_and_solve(
     seed: int = 0,
 ) -> StageResult:
     """(img_c (M, C), pcd_c (N_c, C), img_f (H_f*W_f, C_f), pcd_f (N_0, C_f)) normalised features of a stage
-    -> grip.matching.match -> :func:`solve_pose` (``prior``: its first hypothesis; without one and with
-    ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
+    -> grip.runtime.matching.match -> :func:`solve_pose` (``prior``: its first hypothesis; without one and
+    with ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
     benchmark protocol's; the engine passes none. With matching.prior_radius_* the matches
     are searched only near ``T0``'s projections (stage 2's initial pose; :func:`prior_window`)."""
     img_c, pcd_c, img_f, pcd_f = feats
@@ -323,7 +323,8 @@ class Registration:
 
     @property
     def kept_initial_pose(self) -> bool:
-        """Stage 2 kept T0 as the pose (grip.pipeline.keep_initial_pose); False when stage 2 did not run."""
+        """Stage 2 kept T0 as the pose (grip.runtime.pipeline.keep_initial_pose); False when stage 2 did not
+        run."""
         return bool(self.refined and self.final.kept_initial_pose)
 
 

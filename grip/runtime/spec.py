@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from grip.errors import GripInputError
-from grip.matching import MatchingConfig
-from grip.pyramid import PyramidConfig
+from grip.runtime.matching import MatchingConfig
+from grip.runtime.pyramid import PyramidConfig
 
 
 @dataclass(frozen=True)
@@ -28,8 +28,8 @@ class PoseSettings:
     coarse_prior: bool = False  # solve a coarse pose on the matched (patch centre, node) pairs first
     t0_hypothesis: bool = True  # stage 2: score T0 as the first RANSAC hypothesis
     # stage 2: keep T0 (with its inliers) unless the refined pose has more inlier support on stage 2's
-    # correspondences (grip.pipeline.keep_initial_pose). A manifest without the key reads True; the key is
-    # written only when False (spec_to_json), so the manifests of models with the default are unchanged
+    # correspondences (grip.runtime.pipeline.keep_initial_pose). A manifest without the key reads True; the
+    # key is written only when False (spec_to_json), so the manifests of models with the default are unchanged
     keep_t0: bool = True
 
 

@@ -2,16 +2,16 @@
 [--initial-pose POSE.txt] [--solver {ransac,weighted,opencv}] [--seed K] [--hypotheses K] [--threads T]
 [--json OUT] [--viz OUT.png]``: register one image with one point cloud.
 
-- ``--bundle DIR`` (default: the shipped bundle, grip.bundle.DEFAULT_BUNDLE): the torch-free engine
-  (grip.engine.Registrar);
+- ``--bundle DIR`` (default: the shipped bundle, grip.runtime.bundle.DEFAULT_BUNDLE): the torch-free engine
+  (grip.runtime.engine.Registrar);
 - ``--checkpoint CKPT``: the torch model of a checkpoint (model.commands_register, imported only then);
 - ``--url URL``: a running service (``grip serve``; grip.client, the ``serve`` extra): the files are sent as
   they are, ``--api-key`` (default ``$GRIP_API_KEY``) when the service wants one.
 
-Output: the response JSON (grip.response, the HTTP API's schema) on stdout without the per-correspondence
-arrays, and whole (with ``correspondences``) in ``--json OUT``. A registration that fails exits 0 with
-``"success": false`` and a ``reason``; bad inputs exit 2 with ``grip register: error: <file> [<field>]:
-<problem>``.
+Output: the response JSON (grip.runtime.response, the HTTP API's schema) on stdout without the
+per-correspondence arrays, and whole (with ``correspondences``) in ``--json OUT``. A registration that fails
+exits 0 with ``"success": false`` and a ``reason``; bad inputs exit 2 with ``grip register: error: <file>
+[<field>]: <problem>``.
 
 - ``--image``: PNG / JPEG (grip.io.read_image); ``--cloud``: PLY or ``.npy`` float (N, 3);
 - ``--intrinsics``: ``fx,fy,cx,cy`` of the image as given, a JSON object, or a text file with a 3x3 K or
@@ -32,8 +32,8 @@ import numpy as np
 
 from grip import io
 from grip.errors import GripInputError
-from grip.pipeline import Registration, check_hypotheses
-from grip.response import registration_json
+from grip.runtime.pipeline import Registration, check_hypotheses
+from grip.runtime.response import registration_json
 
 SOLVERS = ("ransac", "weighted", "opencv")
 
@@ -119,7 +119,7 @@ def _local(args: argparse.Namespace, rgb: np.ndarray, cloud: np.ndarray, K: np.n
         return registration_with_checkpoint(args.checkpoint, rgb, cloud, K, initial_pose=initial_pose,
                                             solver=args.solver, cloud_source=args.cloud,
                                             threads=args.threads, hypotheses=args.hypotheses)  # fmt: skip
-    from grip.engine import Registrar
+    from grip.runtime.engine import Registrar
 
     registrar = Registrar(args.bundle, intra_op_threads=args.threads)
     if initial_pose is not None and registrar.stages != 2:

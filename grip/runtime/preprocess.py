@@ -3,9 +3,9 @@
 - the image is resized to the model input size (cv2 INTER_AREA) and K scaled with
   grip.geometry.resize_intrinsics; the network takes (1, 3, H_in, W_in) float32 in [0, 1];
 - the cloud is validated ((N, 3), finite), optionally reduced to a seeded random subset of ``test_points``,
-  voxelised, capped and turned into the neighbour pyramid (grip.pyramid);
+  voxelised, capped and turned into the neighbour pyramid (grip.runtime.pyramid);
 - point patches (each level-0 point joins its nearest node) and image patches (fine pixels of each coarse
-  cell) for grip.matching.
+  cell) for grip.runtime.matching.
 
 ``model.data.prepare_sample`` builds on :func:`prepare_image` / :func:`prepare_points` and adds
 augmentation, depth and targets; :func:`depth_masks` gives the benchmark protocol's depth masks.
@@ -20,9 +20,9 @@ import numpy as np
 
 from grip import geometry, io
 from grip.errors import GripInputError
-from grip.matching import grid_pixels, image_patches, point_patches
-from grip.pyramid import Pyramid, build_pyramid
-from grip.spec import InferenceSpec
+from grip.runtime.matching import grid_pixels, image_patches, point_patches
+from grip.runtime.pyramid import Pyramid, build_pyramid
+from grip.runtime.spec import InferenceSpec
 
 MAX_DEPTH = 6.0  # sensor depth beyond this (metres) counts as invalid in the benchmark protocol
 MIN_NODES = 2  # coarse nodes a cloud must keep after voxel subsampling

@@ -8,7 +8,7 @@ it must guess::
      "stages": {"stage1": {"file", "sha256", "inputs", "outputs"},
                 "stage2": {"file", "sha256", "inputs", "outputs", "splat": {"height", "width", "near",
                            "eps2d", "alpha_max"}}},            # stage2 only in a stage-2 bundle
-     "inference": grip.spec.spec_to_json(...),                # input size, strides, pyramid, matching,
+     "inference": grip.runtime.spec.spec_to_json(...),        # input size, strides, pyramid, matching,
                                                               # pose, acceptance
      "opset", "config" (the resolved model config), "packages" (versions at export),
      "card": {"file", "sha256"}}
@@ -26,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from grip.errors import GripInputError
-from grip.spec import InferenceSpec, spec_from_json
+from grip.runtime.spec import InferenceSpec, spec_from_json
 
 # the shipped bundle: what grip register / grip serve use without --bundle (the one place that names it):
 # the copy a built wheel carries as package data (setup.py's build_py), else the checkout's weights/
-PACKAGED_BUNDLE = Path(__file__).resolve().parent / "_default_bundle"
-REPO_BUNDLE = Path(__file__).resolve().parents[1] / "weights" / "stage2-cpu-small.bundle"
+PACKAGED_BUNDLE = Path(__file__).resolve().parents[1] / "_default_bundle"
+REPO_BUNDLE = Path(__file__).resolve().parents[2] / "weights" / "default.bundle"
 
 
 def default_bundle(packaged: Path = PACKAGED_BUNDLE, repo: Path = REPO_BUNDLE) -> Path:

@@ -20,16 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from grip.data.synth import sensor
+from grip.data.synth.clutter import LEVELS
+from grip.data.synth.render import Renderer, cast
+from grip.data.synth.scene import Scene, make_scene
+from grip.data.synth.trajectory import make_trajectory
 from grip.errors import GripInputError
 from grip.geometry import K_7SCENES, resize_intrinsics
 from grip.io import write_depth, write_image
-from grip.synth import sensor
-from grip.synth.clutter import LEVELS
-from grip.synth.render import Renderer, cast
-from grip.synth.scene import Scene, make_scene
-from grip.synth.trajectory import make_trajectory
 
-GENERATOR_VERSION = "1.1.0"  # 1.1.0: clutter levels (grip.synth.clutter); level 0 = the rooms of 1.0.0
+GENERATOR_VERSION = "1.1.0"  # 1.1.0: clutter levels (grip.data.synth.clutter); level 0 = the rooms of 1.0.0
 DEFAULT_CLUTTER = 1
 DEFAULT_SIZE = (640, 480)
 CHECK_SIZE = (64, 48)  # low-resolution view check used while building trajectories
@@ -160,7 +160,7 @@ def _write_scene_files(
     (sdir / "TrainSplit.txt").write_text("".join(f"sequence{s}\n" for s in train))
     (sdir / "TestSplit.txt").write_text("".join(f"sequence{s}\n" for s in test))
     meta = {
-        "generator": "grip.synth",
+        "generator": "grip.data.synth",
         "version": GENERATOR_VERSION,
         "seed": int(seed),
         "index": int(index),
@@ -214,7 +214,7 @@ def generate(
 
     Scene i is a test scene (test textures only, all sequences in TestSplit) when (i + 1) % test_every == 0.
     ``workers`` > 1 renders sequences in parallel processes (the output is the same). ``clutter`` picks the
-    clutter level (grip.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0).
+    clutter level (grip.data.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0).
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")

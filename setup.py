@@ -19,14 +19,14 @@ from setuptools import setup
 from setuptools.command.build_py import build_py
 
 ROOT = Path(__file__).resolve().parent
-SOURCE = ROOT / "weights" / "stage2-cpu-small.bundle"
+SOURCE = ROOT / "weights" / "default.bundle"
 TARGET = Path("grip") / "_default_bundle"
 
 
 def bundle_files(bundle: Path) -> list[str]:
     """manifest.json and every file it lists (stage graphs, card), each checked against its sha256."""
     manifest = json.loads((bundle / "manifest.json").read_text())
-    entries = [*manifest["stages"].values(), *([manifest["card"]] if "card" in manifest else [])]
+    entries = [*manifest["stages"].values(), *(manifest[k] for k in ("card", "selection") if k in manifest)]
     names = ["manifest.json"]
     for entry in entries:
         path = bundle / entry["file"]

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Stage-1 training throughput on this machine (issue 12 item 5): 1 process x 1 thread, 1 x 2 threads and
-# 2 DDP processes (torchrun, gloo) x 1 thread, each for STEPS steps of cpu-e16 from the published weights;
+# 2 DDP processes (torchrun, gloo) x 1 thread, each for STEPS steps of cpu-e16 from the latest published stage 1;
 # prints the median step time (data loading included) and pairs per hour (DDP: 2 pairs per step).
 #   benchmarks/throughput.sh data/synth-c1 [STEPS=60]   (run it on an otherwise idle machine)
 set -euo pipefail
@@ -8,10 +8,11 @@ BENCH=${1:?usage: benchmarks/throughput.sh BENCH [STEPS]}
 STEPS=${2:-60}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 PY="$ROOT/.venv/bin/python"
+INIT=$(ls "$ROOT"/weights/stage1-*.safetensors | tail -1)  # weights/ keeps the latest of each stage
 OUT=$(mktemp -d)
 trap 'rm -rf "$OUT"' EXIT
 ARGS=(train --config "$ROOT/configs/cpu-e16-throughput.yaml" --bench "$BENCH" --stage 1
-      --init "$ROOT/weights/stage1-cpu-e16.safetensors" --max-steps "$STEPS" --quiet)
+      --init "$INIT" --max-steps "$STEPS" --quiet)
 report() {  # $1 = label, $2 = run folder, $3 = pairs per step
   "$PY" - "$1" "$2/log.csv" "$3" <<'PY'
 import csv, sys

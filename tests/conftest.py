@@ -36,6 +36,25 @@ def one_torch_thread():
     torch.set_num_threads(old)
 
 
+@pytest.fixture(scope="session")
+def stage2_bundle(tmp_path_factory):
+    """The committed stage-2 checkpoint (weights/stage2-*.safetensors) exported once per test session: the
+    trained stage-2 bundle the stage-2 engine tests run (the shipped bundle may be a stage-1 one)."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnxscript")
+    from export.bundle import export_bundle
+
+    (checkpoint,) = sorted((ROOT / "weights").glob("stage2-*.safetensors"))
+    out = tmp_path_factory.mktemp("stage2-bundle") / "bundle"
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        export_bundle(checkpoint, out)
+    finally:
+        torch.set_num_threads(old)
+    return out
+
+
 @pytest.fixture(scope="module")
 def cfg():
     """The tiny model config (configs/tiny.yaml)."""

@@ -96,10 +96,10 @@ def test_near_duplicate_modes_are_merged():
 
 # ----------------------------------------------------------------------------- the engine
 @pytest.fixture(scope="module")
-def registrar():
+def registrar(stage2_bundle):
     from grip.runtime.engine import Registrar
 
-    return Registrar(intra_op_threads=1)  # the shipped bundle (torch-free)
+    return Registrar(stage2_bundle, intra_op_threads=1)  # the committed stage-2 model
 
 
 @pytest.fixture(scope="module")
@@ -260,12 +260,11 @@ def iter_refine(results):
     return refine
 
 
-def test_eval_hypotheses_option(bench, tmp_path):
+def test_eval_hypotheses_option(bench, tmp_path, stage2_bundle):
     from grip.cli import main
-    from grip.runtime.bundle import DEFAULT_BUNDLE
 
     out = tmp_path / "eval.json"
-    args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1"]
+    args = ["eval", "--bundle", str(stage2_bundle), "--bench", str(bench), "--threads", "1"]
     assert main([*args, "--hypotheses", "2", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["config"]["hypotheses"] == 2

@@ -384,7 +384,10 @@ def test_load_test_end_to_end(server, tmp_path, capsys, monkeypatch):
     assert report["url"] == server.url and report["config"]["concurrency"] == [1, 2]
     assert [p["name"] for p in report["payloads"]] == ["sun3d-936", "sun3d-935", "sun3d-937"]
     assert all(p["points"] > 100_000 and p["image_hw"] == [480, 640] for p in report["payloads"])
-    assert report["server"]["model"]["name"] == "cpu-small"
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+
+    shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["model"]
+    assert report["server"]["model"]["name"] == shipped["name"]
     for lv, c in zip(report["levels"], (1, 2), strict=True):
         assert lv["concurrency"] == c and lv["requests"] == lv["ok"] == 3 and lv["errors"] == {}
         assert (

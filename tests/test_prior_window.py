@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from grip.runtime import pipeline
-from grip.runtime.bundle import DEFAULT_BUNDLE
 from grip.runtime.matching import (
     MatchingConfig,
     PriorWindow,
@@ -89,8 +88,8 @@ def test_the_window_finds_the_true_matches_that_global_matching_misses():
     assert np.mean(coarse_only.pixel_index == truth[coarse_only.point_index]) > 0.8
 
 
-def test_spec_writes_the_radii_only_when_set():
-    shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["inference"]
+def test_spec_writes_the_radii_only_when_set(stage2_bundle):
+    shipped = json.loads((stage2_bundle / "manifest.json").read_text())["inference"]
     assert "prior_radius_c" not in shipped["matching"]
     spec = spec_from_json(shipped)
     assert spec.matching.prior_radius_c is None and spec.matching.prior_radius_f is None
@@ -102,13 +101,13 @@ def test_spec_writes_the_radii_only_when_set():
 
 
 @pytest.fixture(scope="module")
-def toy_prepared():
+def toy_prepared(stage2_bundle):
     from grip.data.toy import toy_pair
     from grip.runtime import preprocess
     from grip.runtime.engine import Registrar
 
     rgb, _, cloud, K, T = toy_pair(240, 320, seed=2)
-    registrar = Registrar(intra_op_threads=1)
+    registrar = Registrar(stage2_bundle, intra_op_threads=1)
     return registrar, preprocess.prepare(rgb, cloud, K, registrar.spec), T
 
 

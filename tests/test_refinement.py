@@ -15,7 +15,6 @@ from grip.geometry import K_7SCENES, axis_angle_to_matrix, make_pose
 from grip.pnp import pose_inliers, solve_pnp
 from grip.pnp.bench import synthetic_correspondences
 from grip.runtime import pipeline
-from grip.runtime.bundle import DEFAULT_BUNDLE
 from grip.runtime.pipeline import StageResult, keep_initial_pose
 from grip.runtime.spec import PoseSettings, spec_from_json, spec_to_json
 
@@ -123,8 +122,8 @@ def test_ties_and_a_failed_pnp_keep_t0():
 
 
 # ----------------------------------------------------------------------------- the manifest key
-def test_keep_t0_manifest_key_defaults_true_and_is_written_only_when_false():
-    shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["inference"]
+def test_keep_t0_manifest_key_defaults_true_and_is_written_only_when_false(stage2_bundle):
+    shipped = json.loads((stage2_bundle / "manifest.json").read_text())["inference"]
     assert "keep_t0" not in shipped["pose"]  # an old bundle: no key
     spec = spec_from_json(shipped)
     assert spec.pose.keep_t0 is True
@@ -136,10 +135,10 @@ def test_keep_t0_manifest_key_defaults_true_and_is_written_only_when_false():
 
 # ----------------------------------------------------------------------------- the engine
 @pytest.fixture(scope="module")
-def registrar():
+def registrar(stage2_bundle):
     from grip.runtime.engine import Registrar
 
-    return Registrar(intra_op_threads=1)
+    return Registrar(stage2_bundle, intra_op_threads=1)
 
 
 @pytest.fixture(scope="module")
@@ -197,20 +196,20 @@ def test_engine_keeps_a_refined_pose_with_more_support(registrar, toy):
     assert not np.allclose(reg.final.T_camera_from_cloud, flip @ T)
 
 
-def test_an_old_manifest_without_the_key_loads_with_keep_t0(tmp_path):
+def test_an_old_manifest_without_the_key_loads_with_keep_t0(tmp_path, stage2_bundle):
     from grip.runtime.bundle import load_bundle
 
     dst = tmp_path / "b"
-    shutil.copytree(DEFAULT_BUNDLE, dst)
+    shutil.copytree(stage2_bundle, dst)
     m = json.loads((dst / "manifest.json").read_text())
     m["inference"]["pose"]["keep_t0"] = False
     (dst / "manifest.json").write_text(json.dumps(m))
     assert load_bundle(dst).spec.pose.keep_t0 is False
-    assert load_bundle(DEFAULT_BUNDLE).spec.pose.keep_t0 is True
+    assert load_bundle(stage2_bundle).spec.pose.keep_t0 is True
 
 
 # ----------------------------------------------------------------------------- grip eval: RR(T0)
-def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
+def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys, stage2_bundle):
     from grip import metrics
     from grip.cli import main
     from grip.data.benchmark import load_pairs
@@ -219,7 +218,7 @@ def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
     from model.commands_eval import merge
 
     out = tmp_path / "eval.json"
-    args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1",
+    args = ["eval", "--bundle", str(stage2_bundle), "--bench", str(bench), "--threads", "1",
             "--initial-pose-noise", "2,5"]  # fmt: skip
     capsys.readouterr()
     assert main([*args, "--json", str(out)]) == 0
@@ -236,7 +235,7 @@ def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
     for i, (pair, entry) in enumerate(zip(spec, data["pairs"])):
         from grip.runtime.bundle import load_bundle
 
-        prep = prepare(pair.read_image(), pair.read_cloud(), pair.K, load_bundle(DEFAULT_BUNDLE).spec)
+        prep = prepare(pair.read_image(), pair.read_cloud(), pair.K, load_bundle(stage2_bundle).spec)
         pts = prep.eval_points
         T0 = perturbed_pose(pair.T_camera_from_cloud, pts.mean(axis=0), np.random.default_rng([0, i]), 2.0,
                             0.05, exact=True)  # fmt: skip
@@ -255,6 +254,6 @@ def test_eval_reports_t0_beside_stage2_and_merges_it(bench, tmp_path, capsys):
     merged = merge(tmp_path / "merged.json", shards)
     assert merged["T0"]["mean"] == t0["mean"] and merged["T0"]["rr_curve"] == t0["rr_curve"]
     stage1 = tmp_path / "stage1.json"
-    assert main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--threads", "1", "--stage",
+    assert main(["eval", "--bundle", str(stage2_bundle), "--bench", str(bench), "--threads", "1", "--stage",
                  "1", "--json", str(stage1)]) == 0  # fmt: skip
     assert "T0" not in json.loads(stage1.read_text())  # stage 1 has no T0 to report

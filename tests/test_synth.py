@@ -17,6 +17,7 @@ from grip.data.synth import textures as tx
 from grip.data.synth.generate import build_scene
 from grip.data.synth.scene import CAMERA_CLEARANCE, clearance
 from grip.data.synth.trajectory import STEP_R, STEP_T, step_sizes
+from grip.errors import GripInputError
 from grip.geometry import backproject_depth, invert_pose, is_rotation, project, transform_points
 from grip.io import read_depth, read_image, read_matrix
 
@@ -99,6 +100,18 @@ def test_parallel_workers_write_the_same_files(tmp_path: Path):
     generate(tmp_path / "a", **args)
     generate(tmp_path / "b", workers=2, **args)
     assert _files(tmp_path / "a") == _files(tmp_path / "b")
+
+
+def test_only_renders_the_named_rooms_with_the_full_runs_files(dataset: Path, tmp_path: Path):
+    from grip.cli import main
+
+    assert generate(tmp_path, only=[1], **ARGS) == [tmp_path / "synth-001"]
+    full, one = _files(dataset), _files(tmp_path)
+    assert one and all(k.startswith("synth-001/") for k in one)
+    assert one == {k: v for k, v in full.items() if k.startswith("synth-001/")}
+    with pytest.raises(GripInputError, match="--only"):
+        generate(tmp_path / "bad", only=[ARGS["scenes"]], **ARGS)
+    assert main(["data", "synth", "--out", str(tmp_path / "cli"), "--only", "x"]) == 2
 
 
 def test_depth_consistent_with_poses(dataset: Path):

@@ -20,8 +20,13 @@ pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 CARDS = sorted(WEIGHTS.glob("*.json"))
 
 
-def test_weights_are_committed():
-    assert {p.stem for p in CARDS} >= {"stage1-cpu-small", "stage2-cpu-small"}
+def test_weights_hold_the_latest_checkpoint_of_each_stage_with_its_lineage():
+    """weights/ keeps one checkpoint per stage (older ones live in git history, named by the lineage)."""
+    stages = [json.loads(p.read_text()).get("stage", 1) for p in CARDS]
+    assert sorted(stages) == [1, 2], [p.stem for p in CARDS]
+    for path in CARDS:
+        lineage = json.loads(path.read_text())["lineage"]
+        assert lineage and all({"name", "step", "commit"} <= set(e) for e in lineage), path.stem
 
 
 @pytest.mark.parametrize("card_path", CARDS, ids=[p.stem for p in CARDS])

@@ -84,7 +84,8 @@ def test_wheel_carries_the_default_bundle_and_registers_without_torch(tmp_path):
 
     # contents: the default bundle as package data, nothing of tests / data / weights, a bounded size
     manifest = json.loads((REPO_BUNDLE / "manifest.json").read_text())
-    expected = {"manifest.json", *(e["file"] for e in manifest["stages"].values()), manifest["card"]["file"]}
+    listed = [*manifest["stages"].values(), *(manifest[k] for k in ("card", "selection") if k in manifest)]
+    expected = {"manifest.json", *(e["file"] for e in listed)}
     with zipfile.ZipFile(wheel) as z:
         names = z.namelist()
         packaged = {n.split("/")[-1] for n in names if n.startswith("grip/_default_bundle/")}
@@ -129,7 +130,10 @@ def test_wheel_carries_the_default_bundle_and_registers_without_torch(tmp_path):
                  "--threads", "1", "--json", "full.json"], env=env, cwd=work)  # fmt: skip
     out = json.loads(done.stdout)
     assert set(out) - {"reason"} == RESPONSE_KEYS
-    assert out["model"]["sha256"] == manifest["model"]["sha256"] and out["model"]["name"] == "cpu-small"
+    assert (
+        out["model"]["sha256"] == manifest["model"]["sha256"]
+        and out["model"]["name"] == manifest["model"]["name"]
+    )
     assert isinstance(out["success"], bool) and out["num_correspondences"] > 0
     assert out["timings_ms"]["total"] > 0
     full = json.loads((work / "full.json").read_text())

@@ -31,7 +31,9 @@ def lineage_entry(card_path: str | Path) -> dict[str, object]:
     card = json.loads(card_path.read_text())
     weights = card_path.with_suffix(".safetensors")
     try:
-        found = subprocess.run(["git", "log", "-1", "--format=%H", "--", weights.name], cwd=weights.parent,
+        # the last commit that added or changed the file: one that holds it
+        git = ["git", "log", "-1", "--format=%H", "--diff-filter=AM", "--", weights.name]
+        found = subprocess.run(git, cwd=weights.parent,
                                capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         found = ""

@@ -105,11 +105,10 @@ def _relative(path: Path, root: Path) -> str:
 
 def bundle_pair(
     registrar: Any, pair: Any, bench: Path, *, stage: int, solver: str = "ransac", depth_mask: bool = True,
-    noise: tuple[float, float] | None = None, noise_seed: tuple[int, int] = (0, 0),
-    hypotheses: int | None = None,
+    noise: tuple[float, float] | None = None, noise_seed: tuple[int, int] = (0, 0), hypotheses: int = 1,
 ) -> tuple[dict[str, Any], Any, Any, np.ndarray | None]:  # fmt: skip
-    """One benchmark pair through the engine as ``grip eval --bundle`` scores it -> (the eval JSON's pair
-    record (grip.metrics.evaluate_pair), the Registration, the Prepared inputs, the initial pose). ``noise``
+    """One benchmark pair through the engine as ``grip eval --bundle`` scores it -> (its PairResult
+    (grip.metrics.evaluate_pair), the Registration, the Prepared inputs, the initial pose). ``noise``
     (deg, cm): stage 2 starts from the ground truth moved by exactly that about the centre of the evaluation
     points, drawn from ``noise_seed`` (the noise seed, the pair's index)."""
     from grip import metrics

@@ -11,7 +11,8 @@ it must guess::
      "inference": grip.runtime.spec.spec_to_json(...),        # input size, strides, pyramid, matching,
                                                               # pose, acceptance
      "opset", "config" (the resolved model config), "packages" (versions at export),
-     "card": {"file", "sha256"}}
+     "card": {"file", "sha256"},
+     "selection": {"file", "sha256"}}                         # the shipped bundle only: why it was chosen
 
 :func:`load_bundle` checks the format and version, that every file exists and matches its sha256, and
 parses the inference spec; every problem is a GripInputError naming the file and the field.
@@ -140,7 +141,8 @@ def load_bundle(bundle_dir: str | Path, *, verify: bool = True) -> Bundle:
         if missing:
             raise GripInputError(source, f"stages.{name} lacks {missing}", field=f"stages.{name}")
         graphs[name] = _check_file(root, entry, f"stages.{name}", source, verify)
-    if "card" in manifest:
-        _check_file(root, manifest["card"], "card", source, verify)
+    for key in ("card", "selection"):  # the model card; the default bundle's selection record (tools/)
+        if key in manifest:
+            _check_file(root, manifest[key], key, source, verify)
     spec = spec_from_json(manifest.get("inference"), source)
     return Bundle(root, manifest, spec, graphs)

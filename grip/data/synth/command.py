@@ -6,6 +6,7 @@ import argparse
 
 from grip.data.synth.clutter import LEVELS
 from grip.data.synth.generate import DEFAULT_CLUTTER, generate, parse_size
+from grip.errors import GripInputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,8 +29,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=LEVELS,
         help="0: bare rooms (generator 1.0.0); 1: shelves, wall relief and floor objects (default 1)",
     )
+    parser.add_argument("--only", default=None, metavar="I,J,...",
+                        help="render only these scene indices (identical files)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def parse_only(text: str | None) -> list[int] | None:
+    """``--only 4,9`` -> [4, 9] (None: every scene)."""
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise GripInputError("--only", f"expected comma-separated scene indices, got {text!r}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         clutter=args.clutter,
         progress=not args.quiet,
+        only=parse_only(args.only),
     )
     print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")
     return 0

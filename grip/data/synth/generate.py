@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -160,7 +160,7 @@ def _write_scene_files(
     (sdir / "TrainSplit.txt").write_text("".join(f"sequence{s}\n" for s in train))
     (sdir / "TestSplit.txt").write_text("".join(f"sequence{s}\n" for s in test))
     meta = {
-        "generator": "grip.data.synth",
+        "generator": "grip.synth",  # the format name of scene.json (kept when the module moved)
         "version": GENERATOR_VERSION,
         "seed": int(seed),
         "index": int(index),
@@ -209,15 +209,21 @@ def generate(
     workers: int = 1,
     clutter: int = DEFAULT_CLUTTER,
     progress: bool = True,
+    only: Sequence[int] | None = None,
 ) -> list[Path]:
     """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
 
     Scene i is a test scene (test textures only, all sequences in TestSplit) when (i + 1) % test_every == 0.
     ``workers`` > 1 renders sequences in parallel processes (the output is the same). ``clutter`` picks the
-    clutter level (grip.data.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0).
+    clutter level (grip.data.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0). ``only``: render
+    just these scene indices (< ``scenes``), each file identical to the full run's (a room depends on the
+    seed and its index only): one room of a benchmark regenerated without the rest.
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
+    indices = list(range(scenes)) if only is None else sorted({int(i) for i in only})
+    if not indices or indices[0] < 0 or indices[-1] >= scenes:
+        raise GripInputError("--only", f"scene indices must lie in 0..{scenes - 1}, got {list(only or [])}")
     if clutter not in LEVELS:
         raise GripInputError("--clutter", f"clutter level must be one of {list(LEVELS)}, got {clutter}")
     if sequences > 99:
@@ -226,13 +232,13 @@ def generate(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dirs = []
-    for i in range(scenes):
+    for i in indices:
         scene = build_scene(seed, i, test_every, clutter)
         _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter)
         dirs.append(out / scene.name)
     jobs = [
         (str(out), seed, i, s, frames, size, test_every, clutter)
-        for i in range(scenes)
+        for i in indices
         for s in range(1, sequences + 1)
     ]
     from tqdm import tqdm

@@ -215,6 +215,9 @@ class TrainConfig:
     # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
     # fragment): the point side is prepared and run once, the loss is the mean over the K images
     images_per_step: int = 1
+    # gradient accumulation: an optimizer step averages the gradients of this many pairs per rank (the
+    # effective batch is accumulate x ranks); an epoch keeps its pairs, so it has 1 / accumulate the steps
+    accumulate: int = 1
 
     def __post_init__(self) -> None:
         if self.schedule not in ("exponential", "cosine"):
@@ -224,6 +227,8 @@ class TrainConfig:
             )  # fmt: skip
         if self.images_per_step < 1:
             raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
+        if self.accumulate < 1:
+            raise GripInputError("config", "train.accumulate must be >= 1", field="accumulate")
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise GripInputError(
                 "config", "train needs warmup_steps >= 0 and 0 <= min_lr_ratio <= 1", field="schedule"

@@ -12,6 +12,7 @@ Run folder layout: ``config.json`` (resolved), ``log.csv``, ``val.jsonl`` (one l
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -318,6 +319,8 @@ class StageLoop:
     better: Callable[[dict[str, Any], dict[str, Any] | None], bool]
     parameters: int
     desc: str = "epoch"
+    # a context in which backward() does not all-reduce (DDP's no_sync): the accumulation micro-steps
+    no_sync: Callable[[], Any] | None = None
 
 
 def resume_config(cfg: ModelConfig, last: Path) -> tuple[ModelConfig, dict[str, Any]]:
@@ -454,7 +457,8 @@ def _train_epochs(
     params = [p for g in optimizer.param_groups for p in g["params"]]
     writer = _summary_writer(out) if tensorboard and dist_info.main else None
     log = CsvLog(out / "log.csv", stage.log_fields, append=resume) if dist_info.main else None
-    steps_per_epoch = max(1, (tc.steps_per_epoch or len(train_set)) // dist_info.world)
+    n_acc = tc.accumulate  # pairs per optimizer step and rank
+    steps_per_epoch = max(1, (tc.steps_per_epoch or len(train_set)) // dist_info.world // n_acc)
     t_start = time.time()
     stop = False
     from tqdm import tqdm
@@ -479,7 +483,8 @@ def _train_epochs(
     while s.epoch < tc.epochs and not stop:
         lr = set_lr()
         train_set.set_epoch(s.epoch)
-        order = epoch_order(len(train_set), steps_per_epoch, tc.seed, s.epoch, s.epoch_step, dist_info)
+        order = epoch_order(len(train_set), steps_per_epoch * n_acc, tc.seed, s.epoch, s.epoch_step * n_acc,
+                            dist_info)  # fmt: skip
         loader = torch.utils.data.DataLoader(
             train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
             num_workers=tc.num_workers, persistent_workers=False,
@@ -487,14 +492,25 @@ def _train_epochs(
         bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
                    disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
         t_data = time.time()
+        micro, sums = 0, {}
         for index, sample in zip(order.tolist(), loader):
-            data_s = time.time() - t_data
-            t0 = time.time()
-            if tc.schedule != "exponential":
-                lr = set_lr()
-            out_losses, fields = stage.step(sample, int(index), s.epoch)
-            optimizer.zero_grad(set_to_none=True)
-            out_losses["loss"].backward()
+            if micro == 0:
+                data_s = time.time() - t_data
+                t0 = time.time()
+                if tc.schedule != "exponential":
+                    lr = set_lr()
+                optimizer.zero_grad(set_to_none=True)
+                sums = {}
+            micro += 1
+            quiet_sync = micro < n_acc and stage.no_sync is not None  # all-reduce on the last micro-step only
+            with stage.no_sync() if quiet_sync else contextlib.nullcontext():
+                out_losses, fields = stage.step(sample, int(index), s.epoch)
+                (out_losses["loss"] / n_acc).backward()
+            for k, v in out_losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach()) / n_acc
+            if micro < n_acc:
+                continue
+            micro = 0
             if tc.grad_clip and tc.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
             optimizer.step()
@@ -503,7 +519,7 @@ def _train_epochs(
             step_s = time.time() - t0
             step_times.append(step_s)
             bar.update(1)
-            vals = {k: float(v.detach()) for k, v in out_losses.items()}
+            vals = sums  # the mean over the step's pairs
             if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
                 log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
                            "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),
@@ -705,6 +721,7 @@ def train_stage1(
         card={"stage": 1}, net=net, optimizer=optimizer, step=step,
         log_fields=LOG_FIELDS + (["aux_depth", "aux_normal"] if cfg.loss.aux else []),
         validate=None if val_set is None else validation, better=_better, parameters=count_parameters(net),
+        no_sync=getattr(wrapper, "no_sync", None),
     )  # fmt: skip
     summary = run_training(stage, cfg, out, train_set, state, resume=resume, max_steps=max_steps, quiet=quiet,
                            dist_info=dist_info, tensorboard=True)  # fmt: skip

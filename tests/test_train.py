@@ -19,7 +19,7 @@ from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.train import Stage1Training, target_tensors  # noqa: E402
+from model.train import LOG_FIELDS, Stage1Training, target_tensors  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -192,15 +192,18 @@ def test_calibration_fills_neighbor_limits(bench, tmp_path):
 
 @pytest.mark.slow
 def test_ddp_two_processes(bench, tmp_path):
+    """2 ranks, with gradient accumulation over 2 pairs (the first micro-step under DDP's no_sync)."""
     run = tmp_path / "ddp"
+    config = tmp_path / "tiny-acc2.yaml"
+    config.write_text(f"base: {TINY}\nname: tiny-acc2\ntrain:\n  accumulate: 2\n")
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
-           "-m", "grip.cli", "train", "--config", str(TINY), "--bench", str(bench), "--out", str(run),
+           "-m", "grip.cli", "train", "--config", str(config), "--bench", str(bench), "--out", str(run),
            "--quiet", "--max-steps", "2"]  # fmt: skip
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     card = json.loads((run / "last.json").read_text())
-    assert card["step"] == 2
+    assert card["step"] == 2 and card["config"]["train"]["accumulate"] == 2
     assert "world 2" in res.stderr
 
 
@@ -306,3 +309,68 @@ def test_an_empty_val_split_skips_validation_instead_of_failing_after_training(c
     assert load_val_set(bench, cfg) is None
     full = write_toy_bench(tmp_path / "full", {"train": 1, "val": 1}, 64, 80)
     assert len(load_val_set(full, cfg)) == 1
+
+
+class _Pairs(torch.utils.data.Dataset):
+    """Four fixed 'pairs' (3-vectors) for the trainer-loop test."""
+
+    xs = torch.tensor([[1.0, 0.0, 2.0], [0.5, -1.0, 0.0], [0.0, 2.0, 1.0], [-1.0, 1.0, 1.0]])
+
+    def __len__(self) -> int:
+        return len(self.xs)
+
+    def __getitem__(self, i: int) -> torch.Tensor:
+        return self.xs[i]
+
+    def set_epoch(self, epoch: int) -> None:
+        pass
+
+
+def test_accumulate_steps_once_on_the_mean_gradient_of_its_pairs(cfg, tmp_path):
+    """train.accumulate = 2: one Adam step on the mean loss of the two pairs the epoch order gives first; an
+    epoch keeps its 4 pairs and so has 2 optimizer steps."""
+    import copy
+
+    from model.train import DistInfo, StageLoop, TrainState, epoch_order, run_training
+
+    tc = dataclasses.replace(cfg.train, accumulate=2, epochs=1, steps_per_epoch=4, lr=0.1, grad_clip=0.0,
+                             schedule="exponential", weight_decay=0.0, num_workers=0, save_every=0,
+                             log_every=1)  # fmt: skip
+    run_cfg = cfg.replace(train=tc)
+    torch.manual_seed(0)
+    net = torch.nn.Linear(3, 1, bias=False)
+    start = copy.deepcopy(net)
+
+    def loss_of(model: torch.nn.Module, x: torch.Tensor, index: int) -> torch.Tensor:
+        return ((model(x) - float(index)) ** 2).sum()
+
+    def step(x, index, epoch):
+        loss = loss_of(net, x, index)
+        return {"loss": loss, "coarse": loss, "fine": loss}, {}
+
+    def make_stage():
+        opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=0.0)
+        return StageLoop(card={"stage": 1}, net=net, optimizer=opt, step=step, log_fields=LOG_FIELDS,
+                         validate=None, better=lambda new, best: True, parameters=3)  # fmt: skip
+
+    for name in ("one", "all"):
+        (tmp_path / name).mkdir()
+    state = TrainState()
+    run_training(
+        make_stage(), run_cfg, tmp_path / "one", _Pairs(), state, resume=False, max_steps=1, quiet=True
+    )
+    assert state.step == 1 and state.epoch_step == 1
+    first = epoch_order(4, 4, tc.seed, 0, 0, DistInfo())[:2].tolist()
+    ref_opt = torch.optim.Adam(start.parameters(), lr=tc.lr, weight_decay=0.0)
+    (
+        (loss_of(start, _Pairs.xs[first[0]], first[0]) + loss_of(start, _Pairs.xs[first[1]], first[1])) / 2
+    ).backward()
+    ref_opt.step()
+    torch.testing.assert_close(net.weight, start.weight)
+    full = TrainState()
+    run_training(
+        make_stage(), run_cfg, tmp_path / "all", _Pairs(), full, resume=False, max_steps=None, quiet=True
+    )
+    assert (full.step, full.epoch) == (2, 1)
+    rows = (tmp_path / "all" / "log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]

@@ -482,6 +482,20 @@ def test_bench_pipeline_times_bundle_and_torch(bundles, checkpoints, bench, tmp_
     )
 
 
+def test_source_checkpoint_finds_the_one_card_with_the_bundles_sha256(bundles, tmp_path):
+    """grip bench pipeline's default checkpoint: the card beside the bundle whose sha256 is its model's."""
+    from grip.errors import GripInputError
+    from grip.runtime.bundle import DEFAULT_BUNDLE, load_bundle, source_checkpoint
+
+    assert (
+        json.loads(source_checkpoint(DEFAULT_BUNDLE).with_suffix(".json").read_text())["sha256"]
+        == (load_bundle(DEFAULT_BUNDLE).model["sha256"])
+    )
+    shutil.copytree(bundles["stage1"][1], tmp_path / "b.bundle")
+    with pytest.raises(GripInputError, match="0 checkpoints"):
+        source_checkpoint(tmp_path / "b.bundle")
+
+
 def test_acceptance_sweep_scores_rules_and_recommends_one(bundles, bench, tmp_path):
     """benchmarks/acceptance_sweep.py: the rule table on hand-made pairs, and the script end to end."""
     sys.path.insert(0, str(ROOT / "benchmarks"))

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grip.runtime.bundle import DEFAULT_BUNDLE, load_bundle
+from grip.runtime.bundle import DEFAULT_BUNDLE, load_bundle, source_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 WEIGHTS = ROOT / "weights"
@@ -22,15 +22,7 @@ BUNDLE = load_bundle(DEFAULT_BUNDLE, verify=False)
 SELECTION = json.loads((DEFAULT_BUNDLE / "selection.json").read_text())
 
 
-def _checkpoint() -> Path:
-    """The committed checkpoint the shipped bundle was exported from (its card's sha256)."""
-    found = [p for p in sorted(WEIGHTS.glob("*.json")) if json.loads(p.read_text()).get("sha256") ==
-             BUNDLE.model["sha256"]]  # fmt: skip
-    assert len(found) == 1, f"no single committed checkpoint has the shipped model's sha256: {found}"
-    return found[0].with_suffix(".safetensors")
-
-
-CHECKPOINT = _checkpoint()
+CHECKPOINT = source_checkpoint(DEFAULT_BUNDLE)  # the committed checkpoint it was exported from
 
 
 def test_shipped_bundle_is_a_committed_model():

@@ -5,10 +5,10 @@ step, the ONNX bundle against the same model in torch eager, in the same run.
 Each ``BENCH[:I]`` is pair I (default 0) of ``BENCH/metadata/test.jsonl``; every run reads its image and
 cloud files (``decode``), then registers them with the bundle (grip.runtime.engine.Registrar) and with the
 torch checkpoint (model.commands_register.registration_with_checkpoint; default: the bundle's checkpoint
-beside it under weights/, the one upward reach of this command, skipped with ``--no-torch``), the two
-alternating run by run so both see the same machine load. ``--t0 gt`` gives stage 2 the ground truth as
-initial pose (stage 1's matching and PnP skipped), so an untrained stage 1 cannot stop the pipeline before
-stage 2.
+beside it under weights/, grip.runtime.bundle.source_checkpoint; the one upward reach of this command,
+skipped with ``--no-torch``), the two alternating run by run so both see the same machine load. ``--t0 gt``
+gives stage 2 the ground truth as initial pose (stage 1's matching and PnP skipped), so an untrained stage 1
+cannot stop the pipeline before stage 2.
 
 Reported per pair and engine: median and p90 (ms) of every step of grip.runtime.pipeline.TIMING_KEYS that ran,
 and torch / bundle of the total median. Set the threads with ``--threads`` (onnxruntime intra-op and torch).
@@ -68,15 +68,10 @@ def summarise(runs: list[dict[str, float | None]]) -> dict[str, dict[str, float]
     return out
 
 
-def _default_checkpoint(bundle_dir: Path) -> Path:
-    """weights/<model>.safetensors beside a bundle named weights/<model>.bundle."""
-    return bundle_dir.parent / (bundle_dir.name.removesuffix(".bundle") + ".safetensors")
-
-
 def run(args: argparse.Namespace) -> int:
     from grip import io
     from grip.data.benchmark import load_pairs
-    from grip.runtime.bundle import DEFAULT_BUNDLE
+    from grip.runtime.bundle import DEFAULT_BUNDLE, source_checkpoint
     from grip.runtime.engine import Registrar
 
     bundle_dir = DEFAULT_BUNDLE if args.bundle is None else args.bundle
@@ -86,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         from model.commands_register import registration_with_checkpoint
         from model.inference_stage2 import load_any_checkpoint
 
-        checkpoint = args.checkpoint or _default_checkpoint(Path(bundle_dir))
+        checkpoint = args.checkpoint or source_checkpoint(bundle_dir)
         torch_model = load_any_checkpoint(checkpoint)
     report: dict[str, Any] = {"bundle": str(bundle_dir), "model": registrar.model, "threads": args.threads,
                               "runs": args.runs, "t0": args.t0, "load_average": list(os.getloadavg()),

@@ -106,7 +106,7 @@ def _relative(path: Path, root: Path) -> str:
 def bundle_pair(
     registrar: Any, pair: Any, bench: Path, *, stage: int, solver: str = "ransac", depth_mask: bool = True,
     noise: tuple[float, float] | None = None, noise_seed: tuple[int, int] = (0, 0), hypotheses: int = 1,
-) -> tuple[dict[str, Any], Any, Any, np.ndarray | None]:  # fmt: skip
+) -> tuple[Any, Any, Any, np.ndarray | None]:  # fmt: skip
     """One benchmark pair through the engine as ``grip eval --bundle`` scores it -> (its PairResult
     (grip.metrics.evaluate_pair), the Registration, the Prepared inputs, the initial pose). ``noise``
     (deg, cm): stage 2 starts from the ground truth moved by exactly that about the centre of the evaluation

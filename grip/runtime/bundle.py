@@ -146,3 +146,22 @@ def load_bundle(bundle_dir: str | Path, *, verify: bool = True) -> Bundle:
             _check_file(root, manifest[key], key, source, verify)
     spec = spec_from_json(manifest.get("inference"), source)
     return Bundle(root, manifest, spec, graphs)
+
+
+def source_checkpoint(bundle_dir: str | Path) -> Path:
+    """The checkpoint a bundle was exported from, found beside it: the ``*.safetensors`` in the bundle's
+    parent folder whose card (``*.json``) has the bundle model's sha256 (default.bundle: one in weights/)."""
+    root = Path(bundle_dir)
+    sha = read_manifest(root).get("model", {}).get("sha256")
+    found = []
+    for card in sorted(root.parent.glob("*.json")):
+        try:
+            same = json.loads(card.read_text()).get("sha256") == sha
+        except (ValueError, UnicodeDecodeError, AttributeError):
+            continue
+        if same and card.with_suffix(".safetensors").is_file():
+            found.append(card.with_suffix(".safetensors"))
+    if len(found) != 1:
+        raise GripInputError(str(root), f"{len(found)} checkpoints beside the bundle carry its model's "
+                             "sha256 (expected one); pass --checkpoint", field="checkpoint")  # fmt: skip
+    return found[0]

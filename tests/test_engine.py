@@ -525,3 +525,21 @@ def test_acceptance_sweep_scores_rules_and_recommends_one(bundles, bench, tmp_pa
     assert res.returncode == 0, res.stderr
     data = json.loads(out.read_text())
     assert len(data["rows"]) == 2 and len(data["table"]) == 7 * 6 and "| min_inliers |" in res.stdout
+
+
+def test_cloud_scaling_resamples_to_the_asked_size():
+    """benchmarks/cloud_scaling.py: a seeded subset below the cloud's size, jittered repeats above it."""
+    from conftest import load_benchmark_script
+
+    scaling = load_benchmark_script("cloud_scaling")
+    cloud = np.random.default_rng(0).normal(size=(1000, 3)).astype(np.float32)
+    small = scaling.resample(cloud, 300, np.random.default_rng(1))
+    big = scaling.resample(cloud, 2500, np.random.default_rng(1))
+    assert small.shape == (300, 3) and big.shape == (2500, 3) and big.dtype == np.float32
+    assert {tuple(p) for p in small} <= {tuple(p) for p in cloud}
+    np.testing.assert_array_equal(big[:1000], cloud)
+    assert (
+        0.002
+        < np.abs(big[1000:] - cloud[np.abs(big[1000:, None] - cloud[None]).sum(-1).argmin(1)]).std()
+        < 0.008
+    )

@@ -210,6 +210,13 @@ class TrainConfig:
     aug_rotation_deg: float = 10.4
     aug_translation_sigma: float = 0.058
     aug_jitter: float = 0.0025
+    # image augmentation toward real sensors (model.augment; 0 = off, nothing drawn): colour strength, corner
+    # darkening, blur probability, noise std (8-bit units), JPEG probability
+    aug_color: float = 0.0
+    aug_vignette: float = 0.0
+    aug_blur: float = 0.0
+    aug_noise: float = 0.0
+    aug_jpeg: float = 0.0
     context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
     encoder_lr_scale: float = 1.0  # stage 1: lr multiplier of a pretrained image encoder (image.encoder)
     # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
@@ -229,6 +236,10 @@ class TrainConfig:
             raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
         if self.accumulate < 1:
             raise GripInputError("config", "train.accumulate must be >= 1", field="accumulate")
+        limits = {"aug_color": 1.0, "aug_vignette": 0.9, "aug_blur": 1.0, "aug_noise": 64.0, "aug_jpeg": 1.0}
+        for name, top in limits.items():
+            if not 0.0 <= getattr(self, name) <= top:
+                raise GripInputError("config", f"train.{name} must lie in [0, {top}]", field=name)
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
             raise GripInputError(
                 "config", "train needs warmup_steps >= 0 and 0 <= min_lr_ratio <= 1", field="schedule"

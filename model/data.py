@@ -36,6 +36,7 @@ from grip.runtime.preprocess import (
 )
 from grip.runtime.spec import Acceptance, InferenceSpec, PoseSettings
 from model import targets as tg
+from model.augment import augment_image
 from model.config import ModelConfig
 
 __all__ = [
@@ -140,7 +141,12 @@ def prepare_views(
     pyr, pcd_idx, pcd_mask, node_mask = prepare_points(cloud, spec)
     samples = []
     for i, v in enumerate(views):
-        image, K_input = prepare_image(v.rgb, v.K, spec.input_hw)
+        rgb = v.rgb
+        if train:  # the image only: pose, depth and cloud (the targets' truth) stay exact
+            rgb = augment_image(rgb, rng, color=tc.aug_color, vignette=tc.aug_vignette, blur=tc.aug_blur,
+                                noise=tc.aug_noise, jpeg=tc.aug_jpeg,
+                                input_width=spec.input_hw[1])  # fmt: skip
+        image, K_input = prepare_image(rgb, v.K, spec.input_hw)
         T = T_new if i == 0 else np.asarray(v.T_camera_from_cloud, dtype=np.float64) @ old_from_new
         depth_f, img_mask, _ = depth_masks(v.depth, spec)
         sample = Sample(

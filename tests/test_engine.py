@@ -543,3 +543,21 @@ def test_cloud_scaling_resamples_to_the_asked_size():
         < np.abs(big[1000:] - cloud[np.abs(big[1000:, None] - cloud[None]).sum(-1).argmin(1)]).std()
         < 0.008
     )
+
+
+def test_select_bundle_writes_the_winner_with_its_record(bundles, tmp_path):
+    """tools.select_bundle: the rule (RR, then IR, the first of equals) and the written default bundle (the
+    winner's files, selection.json in the manifest with its sha256), also when the winner is the target."""
+    from grip.runtime.bundle import load_bundle
+    from tools.select_bundle import SELECTION, choose, write_default
+
+    means = {"a": (1.0, 5.0), "b": (1.0, 6.0), "c": (None, 9.0), "d": (1.0, 6.0)}
+    entries = [{"name": n, "mean": {"RR": rr, "IR": ir}} for n, (rr, ir) in means.items()]
+    assert choose(entries)["name"] == "b"
+    out = tmp_path / "default.bundle"
+    write_default(bundles["stage1"][1], out, {"chosen": "x"})
+    bundle = load_bundle(out)
+    assert json.loads((out / SELECTION).read_text()) == {"chosen": "x"}
+    assert bundle.manifest["selection"]["file"] == SELECTION and bundle.stages == 1
+    write_default(out, out, {"chosen": "y"})  # re-selecting the incumbent onto itself
+    assert json.loads((out / SELECTION).read_text()) == {"chosen": "y"} and load_bundle(out).stages == 1

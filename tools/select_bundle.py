@@ -46,18 +46,8 @@ def test_rooms(bench: str | Path) -> list[str]:
 
 def eval_args(bundle: str | Path, bench: str | Path, rooms: list[str], shard: str | None) -> list[str]:
     """The ``grip eval`` arguments of the claim (without ``--json``)."""
-    args = [
-        "eval",
-        "--bundle",
-        str(bundle),
-        "--bench",
-        str(bench),
-        "--split",
-        "test",
-        "--scenes",
-        ",".join(rooms),
-    ]
-    return [*args, *(["--shard", shard] if shard else []), "--threads", "1"]
+    args = ["eval", "--bundle", str(bundle), "--bench", str(bench), "--split", "test"]  # fmt: skip
+    return [*args, "--scenes", ",".join(rooms), *(["--shard", shard] if shard else []), "--threads", "1"]
 
 
 def rank_key(entry: dict[str, Any]) -> tuple[float, float]:
@@ -74,11 +64,9 @@ def choose(candidates: list[dict[str, Any]]) -> dict[str, Any]:
 
 def claim_line(selection: dict[str, Any]) -> str:
     """The claim as README quotes it (a test checks that README carries exactly this)."""
-    mean, stage = (
-        selection["mean"],
-        next(c for c in selection["candidates"] if c["name"] == selection["chosen"]),
-    )
-    return (f"`{selection['chosen']}` (stage {stage['model']['stage']}): IR {mean['IR']:.1f} %, "
+    mean = selection["mean"]
+    chosen = next(c for c in selection["candidates"] if c["name"] == selection["chosen"])
+    return (f"`{selection['chosen']}` (stage {chosen['model']['stage']}): IR {mean['IR']:.1f} %, "
             f"RR {mean['RR']:.1f} % on {mean['pairs']} pairs")  # fmt: skip
 
 

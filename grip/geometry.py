@@ -175,6 +175,21 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
+def interpolate_pose(T_a: np.ndarray, T_b: np.ndarray, alpha: float) -> np.ndarray:
+    """The pose a fraction ``alpha`` of the way from T_a (alpha 0) to T_b (alpha 1), both 4x4: the rotation by
+    quaternion slerp, the translation linearly."""
+    qa, qb = matrix_to_quaternion(T_a[:3, :3]), matrix_to_quaternion(T_b[:3, :3])
+    if qa @ qb < 0:
+        qb = -qb
+    angle = np.arccos(np.clip(qa @ qb, -1.0, 1.0))
+    if angle < 1e-9:
+        q = qa
+    else:
+        q = (np.sin((1 - alpha) * angle) * qa + np.sin(alpha * angle) * qb) / np.sin(angle)
+    t = (1 - alpha) * np.asarray(T_a[:3, 3], np.float64) + alpha * np.asarray(T_b[:3, 3], np.float64)
+    return make_pose(quaternion_to_matrix(q), t)
+
+
 def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vector (3,) (axis * angle in radians) -> 3x3 rotation."""
     r = np.asarray(rotvec, dtype=np.float64).reshape(3)

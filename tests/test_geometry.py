@@ -83,3 +83,16 @@ def test_intrinsics_validation():
         g.intrinsics(np.nan, 585, 320, 240)
     with pytest.raises(GripInputError, match="3x3"):
         g.validate_intrinsics(np.eye(4))
+
+
+def test_interpolate_pose_ends_and_halfway():
+    from grip.geometry import axis_angle_to_matrix, interpolate_pose, make_pose, rotation_angle_deg
+
+    A = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 0.2])), np.array([1.0, 0.0, 0.0]))
+    B = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 1.0])), np.array([3.0, 2.0, 0.0]))
+    np.testing.assert_allclose(interpolate_pose(A, B, 0.0), A, atol=1e-12)
+    np.testing.assert_allclose(interpolate_pose(A, B, 1.0), B, atol=1e-12)
+    M = interpolate_pose(A, B, 0.5)
+    assert rotation_angle_deg(A[:3, :3].T @ M[:3, :3]) == pytest.approx(np.degrees(0.4), abs=1e-9)
+    np.testing.assert_allclose(M[:3, 3], [2.0, 1.0, 0.0])
+    np.testing.assert_allclose(interpolate_pose(A, A, 0.3), A, atol=1e-12)

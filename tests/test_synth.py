@@ -318,3 +318,31 @@ def test_preview_reads_real_7scenes_layout(tmp_path: Path):
 
     sheet = contact_sheet(REAL, frames=2, thumb=80)
     assert sheet.ndim == 3 and sheet.shape[0] > 2 * 60
+
+
+def test_motion_blur_integrates_the_exposure_along_the_path(tmp_path: Path):
+    from grip.data.synth.generate import MOTION_SUBFRAMES, shutter_poses
+    from grip.geometry import rotation_angle_deg
+
+    args = dict(scenes=1, sequences=1, frames=3, size=(96, 72), seed=7, test_every=2, progress=False)
+    generate(tmp_path / "sharp", **args)
+    generate(tmp_path / "blur", motion_blur=0.8, **args)
+    sharp, blur = _files(tmp_path / "sharp"), _files(tmp_path / "blur")
+    colour = "synth-000/seq-01/frame-000001.color.png"
+    assert sharp[colour] != blur[colour]
+    for name in sharp:  # depth and poses are the frame pose's: unchanged
+        if name.endswith((".depth.png", ".pose.txt")):
+            assert sharp[name] == blur[name], name
+    meta = json.loads((tmp_path / "blur" / "synth-000" / "scene.json").read_text())
+    assert meta["motion_blur"] == {"shutter": 0.8, "subframes": MOTION_SUBFRAMES}
+    assert "motion_blur" not in json.loads((tmp_path / "sharp" / "synth-000" / "scene.json").read_text())
+    # the exposure ends at the frame pose and spans the shutter's share of the motion from the previous frame
+    poses = sequence_poses(build_scene(7, 0, 2), 7, 0, 1, 3)
+    path = shutter_poses(poses, 2, 0.5)
+    np.testing.assert_allclose(path[-1], poses[2])
+    full = rotation_angle_deg(poses[1][:3, :3].T @ poses[2][:3, :3])
+    assert rotation_angle_deg(path[0][:3, :3].T @ poses[2][:3, :3]) == pytest.approx(
+        full / 2, rel=1e-6, abs=1e-9
+    )
+    with pytest.raises(GripInputError, match="--motion-blur"):
+        generate(tmp_path / "bad", motion_blur=1.5, **args)

@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=LEVELS,
         help="0: bare rooms (generator 1.0.0); 1: shelves, wall relief and floor objects (default 1)",
     )
+    parser.add_argument("--motion-blur", type=float, default=0.0, metavar="SHUTTER",
+                        help="colour integrated along the camera path over this fraction of the frame "
+                             "interval (0 = off, e.g. 0.5; ~4x the render time)")  # fmt: skip
     parser.add_argument("--only", default=None, metavar="I,J,...",
                         help="render only these scene indices (identical files)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
@@ -59,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
         clutter=args.clutter,
         progress=not args.quiet,
         only=parse_only(args.only),
+        motion_blur=args.motion_blur,
     )
     print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")
     return 0

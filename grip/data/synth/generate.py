@@ -26,6 +26,7 @@ from grip.data.synth.render import Renderer, cast
 from grip.data.synth.scene import Scene, make_scene
 from grip.data.synth.trajectory import make_trajectory
 from grip.errors import GripInputError
+from grip import geometry
 from grip.geometry import K_7SCENES, resize_intrinsics
 from grip.io import write_depth, write_image
 
@@ -101,14 +102,31 @@ def _format_matrix(M: np.ndarray) -> str:
     return "".join("\t".join(f"{v: .9e}" for v in row) + "\n" for row in np.asarray(M, dtype=np.float64))
 
 
+MOTION_SUBFRAMES = 4  # renders averaged per frame with motion blur
+
+
+def shutter_poses(poses: np.ndarray, k: int, shutter: float, n: int = MOTION_SUBFRAMES) -> list[np.ndarray]:
+    """The ``n`` camera poses (T_world_from_camera) during frame k's exposure: the last ``shutter`` fraction of
+    the motion from frame k - 1 to frame k (frame 0 continues frame 1's motion backwards), ending at frame k."""
+    T_k = poses[k]
+    if len(poses) < 2:
+        return [T_k]
+    T_prev = poses[k - 1] if k > 0 else poses[0] @ geometry.invert_pose(poses[1]) @ poses[0]
+    return [geometry.interpolate_pose(T_prev, T_k, 1.0 - shutter * (n - 1 - i) / max(n - 1, 1))
+            for i in range(n)]  # fmt: skip
+
+
 def render_sequence(
     scene: Scene,
     poses: np.ndarray,
     size: tuple[int, int],
     rng: np.random.Generator,
     renderer: Renderer | None = None,
+    motion_blur: float = 0.0,
 ) -> Iterable[tuple[np.ndarray, np.ndarray]]:
-    """Yield (colour (H,W,3) uint8, depth (H,W) float32 metres) for every pose."""
+    """Yield (colour (H,W,3) uint8, depth (H,W) float32 metres) for every pose. ``motion_blur`` (the shutter
+    as a fraction of the frame interval, 0 = off): the colour integrates :data:`MOTION_SUBFRAMES` renders along
+    the camera path of the exposure (linear radiance, before the tone curve); the depth is the frame pose's."""
     W, H = size
     renderer = renderer or Renderer(scene, camera_matrix(size), W, H)
     bank = sensor.NoiseBank.make(rng, H, W)
@@ -116,8 +134,11 @@ def render_sequence(
     vig = sensor.vignette_map(H, W, params.vignette)
     bias = float(2.0 ** rng.uniform(-0.35, 0.25))
     log_e = None
-    for T in poses:
+    for k, T in enumerate(poses):
         fr = renderer.render(T)
+        if motion_blur > 0:
+            path = shutter_poses(poses, k, motion_blur)[:-1]  # the last one is T, rendered above
+            fr.color = (sum(renderer.render(P).color for P in path) + fr.color) / (len(path) + 1)
         ae = math.log(sensor.auto_exposure(fr.color))
         log_e = ae if log_e is None else 0.85 * log_e + 0.15 * ae
         color = sensor.expose(fr.color, math.exp(log_e) * bias, vig, bank, rng, params)
@@ -126,13 +147,13 @@ def render_sequence(
 
 
 def _write_sequence(job: tuple) -> int:
-    out_dir, seed, index, seq, frames, size, test_every, clutter, progress_queue = job
+    out_dir, seed, index, seq, frames, size, test_every, clutter, motion_blur, progress_queue = job
     scene = build_scene(seed, index, test_every, clutter)
     poses = sequence_poses(scene, seed, index, seq, frames)
     seq_dir = Path(out_dir) / scene.name / f"seq-{seq:02d}"
     seq_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(_seed_of(seed, index, seq, 0xC0))
-    for k, (color, depth) in enumerate(render_sequence(scene, poses, size, rng)):
+    for k, (color, depth) in enumerate(render_sequence(scene, poses, size, rng, motion_blur=motion_blur)):
         stem = seq_dir / f"frame-{k:06d}"
         write_image(f"{stem}.color.png", color)
         write_depth(f"{stem}.depth.png", depth)
@@ -151,6 +172,7 @@ def _write_scene_files(
     frames: int,
     size: tuple[int, int],
     clutter: int,
+    motion_blur: float = 0.0,
 ) -> None:
     sdir = out_dir / scene.name
     sdir.mkdir(parents=True, exist_ok=True)
@@ -182,6 +204,8 @@ def _write_scene_files(
         "pose": "T_world_from_camera (camera-to-world), world z up, metres",
         **scene.summary(),
     }
+    if motion_blur:  # only when on: the files of a run without it stay those of generator 1.x
+        meta["motion_blur"] = {"shutter": float(motion_blur), "subframes": MOTION_SUBFRAMES}
     body = ",\n".join(f" {json.dumps(k)}: {json.dumps(meta[k])}" for k in sorted(meta))
     (sdir / "scene.json").write_text("{\n" + body + "\n}\n")
 
@@ -210,6 +234,7 @@ def generate(
     clutter: int = DEFAULT_CLUTTER,
     progress: bool = True,
     only: Sequence[int] | None = None,
+    motion_blur: float = 0.0,
 ) -> list[Path]:
     """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
 
@@ -221,6 +246,8 @@ def generate(
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
+    if not 0.0 <= motion_blur <= 1.0:
+        raise GripInputError("--motion-blur", f"the shutter must lie in [0, 1] of the frame interval, got {motion_blur}")
     indices = list(range(scenes)) if only is None else sorted({int(i) for i in only})
     if not indices or indices[0] < 0 or indices[-1] >= scenes:
         raise GripInputError("--only", f"scene indices must lie in 0..{scenes - 1}, got {list(only or [])}")
@@ -234,10 +261,10 @@ def generate(
     dirs = []
     for i in indices:
         scene = build_scene(seed, i, test_every, clutter)
-        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter)
+        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter, motion_blur)
         dirs.append(out / scene.name)
     jobs = [
-        (str(out), seed, i, s, frames, size, test_every, clutter)
+        (str(out), seed, i, s, frames, size, test_every, clutter, motion_blur)
         for i in indices
         for s in range(1, sequences + 1)
     ]

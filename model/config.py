@@ -217,6 +217,10 @@ class TrainConfig:
     aug_blur: float = 0.0
     aug_noise: float = 0.0
     aug_jpeg: float = 0.0
+    # real pairs in the mix (issue 28): a second benchmark's train split as this share of each epoch's pairs
+    # (its pairs repeat as needed; validation stays on the main benchmark)
+    mix_bench: str | None = None
+    mix_share: float = 0.0
     context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
     encoder_lr_scale: float = 1.0  # stage 1: lr multiplier of a pretrained image encoder (image.encoder)
     # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
@@ -236,6 +240,9 @@ class TrainConfig:
             raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
         if self.accumulate < 1:
             raise GripInputError("config", "train.accumulate must be >= 1", field="accumulate")
+        if not 0.0 <= self.mix_share < 1.0 or (self.mix_share > 0) != (self.mix_bench is not None):
+            raise GripInputError("config", "train.mix_share needs train.mix_bench and lies in [0, 1)",
+                                 field="mix_share")  # fmt: skip
         limits = {"aug_color": 1.0, "aug_vignette": 0.9, "aug_blur": 1.0, "aug_noise": 64.0, "aug_jpeg": 1.0}
         for name, top in limits.items():
             if not 0.0 <= getattr(self, name) <= top:

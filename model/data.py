@@ -24,6 +24,7 @@ import numpy as np
 
 from grip import geometry
 from grip.data.benchmark import Pair, load_pairs
+from grip.errors import GripInputError
 from grip.runtime.pipeline import reference_scale
 from grip.runtime.preprocess import (
     MAX_DEPTH,
@@ -249,10 +250,21 @@ def load_pair_arrays(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class PairDataset:
-    """Indexable dataset over a benchmark split (usable as a torch map-style Dataset)."""
+    """Indexable dataset over a benchmark split (usable as a torch map-style Dataset). For training on the
+    train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench``'s train split are appended
+    (repeated as needed) so that they make a share s of the whole: e.g. real pairs among synthetic ones."""
 
     def __init__(self, bench: str | Path, split: str, cfg: ModelConfig, *, train: bool, seed: int = 0):
         self.pairs = load_pairs(bench, split)
+        self.mixed = 0  # pairs of train.mix_bench appended (training on the train split only)
+        tc = cfg.train
+        if train and split == "train" and tc.mix_share > 0:
+            extra = load_pairs(tc.mix_bench, "train")
+            if not extra:
+                raise GripInputError(str(tc.mix_bench), "train.mix_bench has no train pairs",
+                                     field="mix_bench")  # fmt: skip
+            self.mixed = round(len(self.pairs) * tc.mix_share / (1.0 - tc.mix_share))
+            self.pairs = self.pairs + [extra[j % len(extra)] for j in range(self.mixed)]
         self.bench = Path(bench)
         self.cfg = cfg
         self.train = train

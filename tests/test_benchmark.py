@@ -451,12 +451,13 @@ def test_rgbdv2_benchmark_split_by_scene(tmp_path):
     assert set(custom["splits"]["test"]["scenes"]) == {"scene_15"}
 
 
-def test_tum_keyframes_with_gaps(tmp_path):
-    seq = tmp_path / "fr3_synthetic"
+def _write_tum(seq: Path, indices: list[int]) -> None:
+    """A TUM-layout sequence of the rendered room at trajectory steps ``indices`` (timestamps 1000 + 0.1 i;
+    depth 4 ms later, ground truth jittered by 2 ms: nearest-timestamp association)."""
     (seq / "rgb").mkdir(parents=True)
     (seq / "depth").mkdir()
     rgb, dep, gt = ["# rgb"], ["# depth"], ["# timestamp tx ty tz qx qy qz qw"]
-    for k, i in enumerate([0, 3, 4, 9, 12, 13, 20, 22]):  # non-consecutive keyframes of one trajectory
+    for k, i in enumerate(indices):
         T = trajectory_pose(i, 0.2, (0.0, 0.0, -0.5))
         img, depth = render_room(T)
         t = 1000.0 + 0.1 * i
@@ -468,6 +469,32 @@ def test_tum_keyframes_with_gaps(tmp_path):
         gt.append(f"{t - 0.002 * (k % 2):.6f} " + " ".join(f"{v:.10f}" for v in (*T[:3, 3], x, y, z, w)))
     for name, lines in (("rgb", rgb), ("depth", dep), ("groundtruth", gt)):
         (seq / f"{name}.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_time_split_cuts_each_sequence_in_time_order(tmp_path):
+    """--split-by time: one sequence gives train pairs from its first 60 % of frames, val from the next 20 %,
+    test from the rest; no pair mixes the parts."""
+    seq = tmp_path / "fr1_synthetic"
+    _write_tum(seq, list(range(20)))
+    summary = benchmark.prepare_benchmark("tum", seq, tmp_path / "b", frames_per_fragment=2, K=K_SMALL,
+                                          split_by="time", time_split=(0.6, 0.2), image_stride=1,
+                                          progress=False)  # fmt: skip
+    assert summary["settings"]["time_split"] == [0.6, 0.2]
+    bounds = {"train": (0, 12), "val": (12, 16), "test": (16, 20)}
+    stamps = sorted(p.name for p in (seq / "rgb").iterdir())
+    for split, (lo, hi) in bounds.items():
+        pairs = benchmark.load_pairs(tmp_path / "b", split)
+        assert pairs, split
+        for p in pairs:
+            frames = [p.extra["image_frame"], *p.extra["cloud_frames"]]
+            assert all(lo <= stamps.index(f + ".png") < hi for f in frames), (split, frames)
+    with pytest.raises(GripInputError, match="time_split"):
+        benchmark.prepare_benchmark("tum", seq, tmp_path / "c", split_by="time", time_split=(0.9, 0.2))
+
+
+def test_tum_keyframes_with_gaps(tmp_path):
+    seq = tmp_path / "fr3_synthetic"
+    _write_tum(seq, [0, 3, 4, 9, 12, 13, 20, 22])  # non-consecutive keyframes of one trajectory
     summary = benchmark.prepare_benchmark(
         "tum", seq, tmp_path / "b", frames_per_fragment=3, K=K_SMALL, progress=False
     )

@@ -374,3 +374,24 @@ def test_accumulate_steps_once_on_the_mean_gradient_of_its_pairs(cfg, tmp_path):
     assert (full.step, full.epoch) == (2, 1)
     rows = (tmp_path / "all" / "log.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+
+
+def test_mix_appends_the_second_benchmarks_pairs_at_its_share(cfg, tmp_path):
+    """train.mix_bench / mix_share: the second benchmark's train pairs make that share of the training pairs
+    (repeated as needed), load as samples, and leave validation and evaluation alone."""
+    from grip.data.toy import write_toy_bench
+    from grip.errors import GripInputError
+    from model.data import PairDataset
+
+    main = write_toy_bench(tmp_path / "main", {"train": 3, "val": 1, "test": 1}, 128, 160)
+    real = write_toy_bench(tmp_path / "real", {"train": 2, "val": 1, "test": 1}, 128, 160)
+    mixed_cfg = cfg.replace(train=dataclasses.replace(cfg.train, mix_bench=str(real), mix_share=0.5))
+    ds = PairDataset(main, "train", mixed_cfg, train=True)
+    assert (len(ds), ds.mixed) == (6, 3)
+    assert [p.image.parent.parent.name for p in ds.pairs[3:]] == ["real"] * 3
+    sample = ds[4]
+    assert sample.targets is not None and sample.image.shape[0] == 3
+    assert len(PairDataset(main, "val", mixed_cfg, train=False)) == 1
+    assert len(PairDataset(main, "train", mixed_cfg, train=False)) == 3  # evaluation: the split as it is
+    with pytest.raises(GripInputError, match="mix_share"):
+        dataclasses.replace(cfg.train, mix_share=0.2)  # no mix_bench

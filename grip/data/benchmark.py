@@ -39,6 +39,8 @@ scene lists (RGB-D V2 default: scenes 1-8 train, 9-10 val, 11-14 test); ``all`` 
 
 from __future__ import annotations
 
+import dataclasses
+
 import argparse
 import json
 import math
@@ -190,6 +192,20 @@ def _scene_matches(name: str, items: list[tuple[str, Any]]) -> bool:
     return False
 
 
+def split_in_time(scene: datasets.Scene, shares: tuple[float, float]) -> datasets.Scene:
+    """The scene with each sequence cut into three consecutive runs of frames, ``NAME-train`` (the first
+    ``shares[0]`` of the frames), ``NAME-val`` (the next ``shares[1]``) and ``NAME-test`` (the rest): one
+    real sequence gives its own val and test pairs from later in time (the same place, other views)."""
+    cut = []
+    for seq in scene.sequences:
+        n = len(seq.frames)
+        a, b = round(n * shares[0]), round(n * (shares[0] + shares[1]))
+        for split, lo, hi in (("train", 0, a), ("val", a, b), ("test", b, n)):
+            if hi > lo:
+                cut.append(dataclasses.replace(seq, name=f"{seq.name}-{split}", frames=seq.frames[lo:hi]))
+    return dataclasses.replace(scene, sequences=tuple(cut), train_sequences=None, test_sequences=None)
+
+
 def assign_splits(
     scenes: Sequence[datasets.Scene],
     fmt: str,
@@ -209,8 +225,14 @@ def assign_splits(
         auto = True
     else:
         auto = False
-    if split_by not in ("files", "scene", "all"):
-        raise GripInputError("split_by", f"unknown split policy {split_by!r} (files, scene, all, auto)")
+    if split_by not in ("files", "scene", "all", "time"):
+        raise GripInputError("split_by", f"unknown split policy {split_by!r} (files, scene, all, time, auto)")
+    if split_by == "time":  # the sequences were cut by split_in_time: their names end in -train / -val / -test
+        notes.append("split by time: each sequence's first frames train, the next val, the last test")
+        for sc in scenes:
+            for seq in sc.sequences:
+                out[(sc.name, seq.name)] = seq.name.rsplit("-", 1)[1]
+        return out, notes
     if split_by == "scene":
         lists = dict(scene_lists or {})
         if not any(lists.get(s) for s in SPLITS):
@@ -367,9 +389,14 @@ class PrepareSettings:
     overlap_radius: float = fusion.OVERLAP_RADIUS
     prefilter: bool = True
     workers: int = 1
+    time_split: tuple[float, float] = (0.7, 0.15)  # --split-by time: train, val shares of each sequence
 
     def __post_init__(self) -> None:
         fmt = self.fmt
+        train_share, val_share = (float(x) for x in self.time_split)
+        if not (0.0 < train_share and 0.0 <= val_share and train_share + val_share < 1.0):
+            raise GripInputError("time_split", f"need train > 0, val >= 0 and train + val < 1 (the rest is "
+                                 f"test), got {self.time_split}")  # fmt: skip
         if fmt not in datasets.FORMATS:
             raise GripInputError(
                 "format", f"unknown format {fmt!r}; choose one of {', '.join(datasets.FORMATS)}"
@@ -409,6 +436,7 @@ class PrepareSettings:
             "overlap_radius": self.overlap_radius,
             "split_by": self.split_by,
             "prefilter": self.prefilter,
+            **({"time_split": list(self.time_split)} if self.split_by == "time" else {}),
         }
 
 
@@ -668,6 +696,8 @@ def prepare_benchmark(
     _clear_output(bench, overwrite)
 
     scenes = datasets.open_dataset(fmt, root, K=settings.K, max_depth=settings.max_depth)
+    if settings.split_by == "time":
+        scenes = [split_in_time(sc, settings.time_split) for sc in scenes]
     assignment, notes = assign_splits(
         scenes, fmt, settings.split_by, scene_lists=settings.scene_lists, all_split=settings.all_split,
         val=settings.val,
@@ -764,9 +794,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--split-by",
-        choices=("auto", "files", "scene", "all"),
+        choices=("auto", "files", "scene", "all", "time"),
         default="auto",
-        help="files: TrainSplit/TestSplit.txt; scene: scene lists; all: everything into --all-split",
+        help="files: TrainSplit/TestSplit.txt; scene: scene lists; all: everything into --all-split; "
+        "time: each sequence cut in time order by --time-split",
     )
     p.add_argument(
         "--train-scenes", default=None, help="scene names or number ranges, e.g. '1-8' (split by scene)"
@@ -774,6 +805,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--val-scenes", default=None, help="e.g. '9-10'")
     p.add_argument("--test-scenes", default=None, help="e.g. '11-14'")
     p.add_argument("--all-split", choices=SPLITS, default="test", help="split used by --split-by all")
+    p.add_argument("--time-split", default="0.7,0.15", metavar="TRAIN,VAL",
+                   help="--split-by time: the shares of each sequence's frames for train and val, in time "
+                        "order; the rest is test (default 0.7,0.15)")  # fmt: skip
     p.add_argument(
         "--no-val", action="store_true", help="with split files: keep every train sequence in train"
     )
@@ -800,6 +834,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _parse_time_split(text: str) -> tuple[float, float]:
+    try:
+        train, val = (float(x) for x in text.split(","))
+    except ValueError:
+        raise GripInputError("--time-split", f"expected TRAIN,VAL shares, e.g. 0.7,0.15, got {text!r}") from None
+    return train, val
+
+
 def run(args: argparse.Namespace) -> int:
     summary = prepare_benchmark(
         args.format,
@@ -813,6 +855,7 @@ def run(args: argparse.Namespace) -> int:
         scene_lists={"train": args.train_scenes, "val": args.val_scenes, "test": args.test_scenes},
         all_split=args.all_split,
         val=not args.no_val,
+        time_split=_parse_time_split(args.time_split),
         voxel=args.voxel,
         max_points=args.max_points,
         seed=args.seed,

@@ -69,7 +69,7 @@ def check_registration(out: dict, sha256: str, what: str) -> None:
     check(isinstance(out["success"], bool), f"{what}: success is not a bool")
     if out["success"]:
         check_pose(out["pose"]["T_camera_from_cloud"], f"{what}: pose")
-    else:  # the shipped model is under-trained (docs/stage2.md): a refused pose must say why
+    else:  # the shipped model is under-trained (README): a refused pose must say why
         check(
             out["pose"] is None and bool(out.get("reason")),
             f"{what}: success false without pose null + reason",

@@ -9,8 +9,8 @@
    ground truth and the latency; write the visualisation PNGs (matches: inliers green, outliers red; the
    cloud projected at the estimated pose);
 5. stop the service by its PID.
-Everything goes under ``runs/demo/`` (git-ignored). The shipped model is under-trained (docs/stage2.md):
-expect ``success: false`` with the reason, and stage 1's pose error printed for comparison.
+Everything goes under ``runs/demo/`` (git-ignored). The shipped model is under-trained (README, "The shipped
+bundle"): expect ``success: false`` with the reason on most pairs, and stage 1's pose error printed.
 """
 
 from __future__ import annotations

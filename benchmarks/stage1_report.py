@@ -20,13 +20,6 @@ from grip import metrics
 from grip.data import benchmark
 
 
-def rooms(bench: str | Path) -> tuple[set[str], set[str]]:
-    """(scenes of the train split, scenes of the test split)."""
-    train = {p.scene for p in benchmark.load_pairs(bench, "train")}
-    test = {p.scene for p in benchmark.load_pairs(bench, "test")}
-    return train, test
-
-
 def identity_rr(bench: str | Path, split: str, pairs: list[dict[str, Any]]) -> float:
     """RR (%) of the identity pose on the evaluated pairs (matched by image and cloud path)."""
     wanted = {(p["image"], p["cloud"]) for p in pairs}
@@ -70,10 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="write the rows' numbers here")
     args = p.parse_args(argv)
     pairs = json.loads(Path(args.eval).read_text())["pairs"]
-    train_rooms, _ = rooms(args.bench)
+    unseen = set(benchmark.unseen_rooms(args.bench))
     groups = {
-        "test rooms (never trained on)": [q for q in pairs if q["scene"] not in train_rooms],
-        "test sequences of the training rooms": [q for q in pairs if q["scene"] in train_rooms],
+        "test rooms (never trained on)": [q for q in pairs if q["scene"] in unseen],
+        "test sequences of the training rooms": [q for q in pairs if q["scene"] not in unseen],
         "all test pairs": pairs,
     }
     out: dict[str, Any] = {}

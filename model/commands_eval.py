@@ -19,7 +19,6 @@ from grip.errors import GripInputError
 from grip.runtime.evaluation import (
     SOLVERS,
     add_t0,
-    check_hypotheses,
     hypotheses_used,
     initial_pose_config,
     parse_noise,
@@ -32,6 +31,7 @@ from grip.runtime.evaluation import (
     t0_entries_from_pairs,
     t0_pair,
 )
+from grip.runtime.pipeline import check_hypotheses
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
 

@@ -492,7 +492,7 @@ def _train_epochs(
         bar = tqdm(total=steps_per_epoch, initial=s.epoch_step, desc=f"{stage.desc} {s.epoch}",
                    disable=quiet or None, mininterval=5.0, file=sys.stderr)  # fmt: skip
         t_data = time.time()
-        micro, sums = 0, {}
+        micro, vals = 0, {}
         for index, sample in zip(order.tolist(), loader):
             if micro == 0:
                 data_s = time.time() - t_data
@@ -500,14 +500,14 @@ def _train_epochs(
                 if tc.schedule != "exponential":
                     lr = set_lr()
                 optimizer.zero_grad(set_to_none=True)
-                sums = {}
+                vals = {}  # the mean of each loss over the step's pairs
             micro += 1
             quiet_sync = micro < n_acc and stage.no_sync is not None  # all-reduce on the last micro-step only
             with stage.no_sync() if quiet_sync else contextlib.nullcontext():
                 out_losses, fields = stage.step(sample, int(index), s.epoch)
                 (out_losses["loss"] / n_acc).backward()
             for k, v in out_losses.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach()) / n_acc
+                vals[k] = vals.get(k, 0.0) + float(v.detach()) / n_acc
             if micro < n_acc:
                 continue
             micro = 0
@@ -519,7 +519,6 @@ def _train_epochs(
             step_s = time.time() - t0
             step_times.append(step_s)
             bar.update(1)
-            vals = sums  # the mean over the step's pairs
             if log is not None and (s.step % tc.log_every == 0 or s.step == 1):
                 log.write({"step": s.step, "epoch": s.epoch, **{k: round(v, 5) for k, v in vals.items()},
                            "lr": lr, "step_s": round(step_s, 4), "data_s": round(data_s, 4),

@@ -15,7 +15,8 @@ import pytest
 from grip.data.synth import camera_matrix, generate, sensor, sequence_poses, split_sequences
 from grip.data.synth import textures as tx
 from grip.data.synth.generate import build_scene
-from grip.data.synth.scene import CAMERA_CLEARANCE, clearance
+from grip.data.synth.parts import CAMERA_CLEARANCE
+from grip.data.synth.scene import clearance
 from grip.data.synth.trajectory import STEP_R, STEP_T, step_sizes
 from grip.errors import GripInputError
 from grip.geometry import backproject_depth, invert_pose, is_rotation, project, transform_points

@@ -36,14 +36,6 @@ RULE = (
 SELECTION = "selection.json"
 
 
-def test_rooms(bench: str | Path) -> list[str]:
-    """The scenes of ``bench``'s test split that its train split never shows (sorted)."""
-    from grip.data.benchmark import load_pairs
-
-    train = {p.scene for p in load_pairs(bench, "train")}
-    return sorted({p.scene for p in load_pairs(bench, "test")} - train)
-
-
 def eval_args(bundle: str | Path, bench: str | Path, rooms: list[str], shard: str | None) -> list[str]:
     """The ``grip eval`` arguments of the claim (without ``--json``)."""
     args = ["eval", "--bundle", str(bundle), "--bench", str(bench), "--split", "test"]  # fmt: skip
@@ -70,7 +62,7 @@ def claim_line(selection: dict[str, Any]) -> str:
             f"RR {mean['RR']:.1f} % on {mean['pairs']} pairs")  # fmt: skip
 
 
-def _evaluate(name: str, bundle: Path, args: list[str], out: Path) -> dict[str, Any]:
+def _evaluate(name: str, args: list[str], out: Path) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "grip", *args, "--json", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
@@ -115,13 +107,15 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not (Path(path) / "manifest.json").is_file():
             parser.error(f"--candidate {item!r}: expected NAME=BUNDLE_DIR (a folder with manifest.json)")
         candidates.append((name, Path(path)))
-    rooms = test_rooms(args.bench)
+    from grip.data.benchmark import unseen_rooms
+
+    rooms = unseen_rooms(args.bench)
     if not rooms:
         parser.error(f"{args.bench}: no test rooms (every test scene is also in train)")
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max(1, args.jobs)) as pool:
         jobs = {
             name: pool.submit(
-                _evaluate, name, path, eval_args(path, args.bench, rooms, args.shard), Path(tmp) / f"{i}.json"
+                _evaluate, name, eval_args(path, args.bench, rooms, args.shard), Path(tmp) / f"{i}.json"
             )  # fmt: skip
             for i, (name, path) in enumerate(candidates)
         }

@@ -33,7 +33,6 @@ from grip.errors import GripInputError
 from grip.runtime.evaluation import (
     SOLVERS,
     add_t0,
-    check_hypotheses,
     hypotheses_used,
     initial_pose_config,
     parse_noise,
@@ -45,6 +44,7 @@ from grip.runtime.evaluation import (
     select_pairs,
     t0_pair,
 )
+from grip.runtime.pipeline import check_hypotheses
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -34,14 +34,14 @@ Splits (``--split-by``): ``files`` = 7-Scenes TrainSplit.txt / TestSplit.txt (te
 val = the last TrainSplit sequence of every scene that has at least two, unless ``--no-val``); ``scene`` =
 scene lists (RGB-D V2 default: scenes 1-8 train, 9-10 val, 11-14 test); ``all`` = every sequence into
 ``--all-split`` (test); ``auto`` (default) = ``files`` for 7-Scenes scenes that have both split files and
-``all`` otherwise, ``scene`` for RGB-D V2, ``all`` for TUM.
+``all`` otherwise, ``scene`` for RGB-D V2, ``all`` for TUM; ``time`` = every sequence cut in time order
+(``--time-split``: the first share train, the next val, the rest test).
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import argparse
+import dataclasses
 import json
 import math
 import re
@@ -137,6 +137,13 @@ def _pair_from_json(d: Any, bench: Path, source: str) -> Pair:
         depth_scale=scale,
         extra={k: v for k, v in d.items() if k not in known},
     )
+
+
+def unseen_rooms(bench: str | Path) -> list[str]:
+    """The scenes of ``bench``'s test split that its train split never shows (sorted): the rooms a model
+    trained on the benchmark has never seen."""
+    train = {p.scene for p in load_pairs(bench, "train")}
+    return sorted({p.scene for p in load_pairs(bench, "test")} - train)
 
 
 def load_pairs(bench_dir: str | Path, split: str) -> list[Pair]:

@@ -12,9 +12,6 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
-from grip.runtime.pipeline import check_hypotheses
-
-__all__ = ["SOLVERS", "check_hypotheses"]  # with the functions below
 
 SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
 

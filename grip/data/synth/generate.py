@@ -23,7 +23,8 @@ import numpy as np
 from grip.data.synth import sensor
 from grip.data.synth.clutter import LEVELS
 from grip.data.synth.render import Renderer, cast
-from grip.data.synth.scene import Scene, make_scene
+from grip.data.synth.parts import Scene
+from grip.data.synth.scene import make_scene
 from grip.data.synth.trajectory import make_trajectory
 from grip.errors import GripInputError
 from grip import geometry

@@ -35,8 +35,6 @@ from grip.data.synth.parts import (
     wall_segments,
 )
 
-__all__ = ["CAMERA_CLEARANCE", "Scene", "clearance", "make_scene"]
-
 
 def _front_mats(face: int, body: int) -> tuple[int, int, int, int, int, int]:
     """Materials with ``face`` on the local +y face (the one looking into the room) and ``body`` elsewhere."""

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from grip.data.synth.scene import CAMERA_CLEARANCE, Scene, clearance
+from grip.data.synth.parts import CAMERA_CLEARANCE, Scene
+from grip.data.synth.scene import clearance
 from grip.geometry import rotation_angle_deg
 
 STEP_T = (0.010, 0.030)  # metres per frame

@@ -121,6 +121,11 @@ class TransformerConfig:
     # features (bilinear over the patch grid; inverse-distance over the nearest nodes of each point)
     fine_context: bool = False
     fine_context_k: int = 3  # nodes interpolated per level-0 point
+    # where the context's k nearest nodes are searched: "pyramid" (among the radius neighbours of the node the
+    # pyramid's upsampling chain gives each point: (N_0, 41) distances, the same k nodes for >= 99.99 % of the
+    # points measured, docs/engine.md) or "all" (every node: an (N_0, N_c) distance matrix and its top-k, a
+    # quarter of the stage-1 graph's CPU time on a SUN3D cloud)
+    fine_context_search: str = "pyramid"
     # issue 26 (departures from 2D3D-MATR; the defaults are the old design, which the published weights use):
     # input_norm: a LayerNorm without affine on each modality's backbone features before the in-projections
     # (the peers feed GroupNorm'd maps; the raw EfficientNet laterals reached norm ~90 and saturated the
@@ -137,6 +142,7 @@ class TransformerConfig:
 
     def __post_init__(self) -> None:
         _check_choice("transformer", "pos_mode", self.pos_mode, ("qk", "tokens", "both"))
+        _check_choice("transformer", "fine_context_search", self.fine_context_search, ("pyramid", "all"))
 
 
 @dataclass(frozen=True)

@@ -62,20 +62,29 @@ def gather_padded(feats: Tensor, index: Tensor) -> Tensor:
     return padded[index]
 
 
+def knn_among_neighbors(
+    q_points: Tensor, s_points: Tensor, nearest: Tensor, s_neighbors: Tensor, k: int
+) -> tuple[Tensor, Tensor]:
+    """Each query's ``k`` nearest support points, searched among the support neighbours s_neighbors
+    (N_s, H) (pad N_s, nearest first) of its nearest support point ``nearest`` (N_q,) (the pyramid's
+    upsampling index): q_points (N_q, 3), s_points (N_s, 3) -> (squared distances (N_q, k'), indices
+    (N_q, k') padded with N_s at distance 1e12), k' = min(k, H). Exact wherever a query's k nearest lie
+    within that neighbour radius (2.5 voxels of the support level)."""
+    cand = s_neighbors[nearest]  # (N_q, H)
+    far = torch.full_like(s_points[:1], 1e6)
+    sq = ((torch.cat([s_points, far], dim=0)[cand] - q_points.unsqueeze(1)) ** 2).sum(-1)  # (N_q, H)
+    sq_k, j = torch.topk(sq, min(k, cand.shape[1]), dim=1, largest=False)
+    return sq_k, torch.gather(cand, 1, j)
+
+
 def idw_upsample(
     feats: Tensor, q_points: Tensor, s_points: Tensor, nearest: Tensor, s_neighbors: Tensor, k: int = 3
 ) -> Tensor:
     """Support features feats (N_s, C) carried to the queries q_points (N_q, 3): inverse squared-distance
     weights over each query's ``k`` nearest support points s_points (N_s, 3) (2D3D-MATR's knn_interpolate,
-    k = 3), searched among the support neighbours s_neighbors (N_s, H) (pad N_s, nearest first) of the
-    query's nearest support point ``nearest`` (N_q,) -- the pyramid's upsampling index. Exact wherever a
-    query's k nearest lie within that neighbour radius (2.5 voxels of the support level) -> (N_q, C)."""
+    k = 3), searched by :func:`knn_among_neighbors` -> (N_q, C)."""
     n = s_points.shape[0]
-    cand = s_neighbors[nearest]  # (N_q, H)
-    far = torch.full_like(s_points[:1], 1e6)
-    sq = ((torch.cat([s_points, far], dim=0)[cand] - q_points.unsqueeze(1)) ** 2).sum(-1)  # (N_q, H)
-    sq_k, j = torch.topk(sq, min(k, cand.shape[1]), dim=1, largest=False)
-    idx = torch.gather(cand, 1, j)
+    sq_k, idx = knn_among_neighbors(q_points, s_points, nearest, s_neighbors, k)
     # clamp, not + eps: the ONNX optimiser drops an added 1e-8 (a point on a support point then reads 0 / 0)
     w = torch.where(idx < n, 1.0 / torch.clamp(sq_k, min=1e-8), torch.zeros_like(sq_k))
     w = w / w.sum(dim=1, keepdim=True)

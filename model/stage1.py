@@ -22,7 +22,7 @@ from torch.nn import functional as F
 from model import efficientnet
 from model.config import ModelConfig
 from model.efficientnet import EfficientNetFPN
-from model.kpconv import KPConvFPN
+from model.kpconv import KPConvFPN, gather_padded, knn_among_neighbors
 from model.resnet_fpn import ResNetFPN
 from model.transformer import CoarseTransformer, FourierEmbedding, grid_coordinates
 
@@ -77,6 +77,7 @@ class Stage1Net(nn.Module):
         self.input_norm = bool(tc.input_norm)
         self.pos_mode = tc.pos_mode
         self.fine_context_k = int(tc.fine_context_k) if tc.fine_context else 0
+        self.fine_context_search = tc.fine_context_search
         self.fine_context_weight = float(tc.fine_context_weight) if tc.fine_context_norm else None
         if self.fine_context_k:
             if ic.fine_dim != pc.fine_dim:
@@ -132,9 +133,8 @@ class Stage1Net(nn.Module):
         subsampling: list[Tensor],
         upsampling: list[Tensor],
     ) -> Stage1Features:
-        return self.image_features(
-            image, points, self.point_features(points, neighbors, subsampling, upsampling)
-        )
+        pcd = self.point_features(points, neighbors, subsampling, upsampling)
+        return self.image_features(image, points, pcd, neighbors, upsampling)
 
     def point_features(
         self,
@@ -148,9 +148,13 @@ class Stage1Net(nn.Module):
         pcd_skips = self.point_backbone.encode(points, neighbors, subsampling)
         return [*pcd_skips, self.point_backbone.decode(pcd_skips, upsampling, points, neighbors)]
 
-    def image_features(self, image: Tensor, points: list[Tensor], pcd: list[Tensor]) -> Stage1Features:
+    def image_features(
+        self, image: Tensor, points: list[Tensor], pcd: list[Tensor], neighbors: list[Tensor],
+        upsampling: list[Tensor],
+    ) -> Stage1Features:  # fmt: skip
         """The image backbone, the coarse transformer and the heads for one image (1, 3, H, W) against the
-        point backbone's output ``pcd`` (:meth:`point_features`) of the cloud ``points``."""
+        point backbone's output ``pcd`` (:meth:`point_features`) of the cloud ``points`` (its pyramid's
+        ``neighbors`` and ``upsampling`` find the fine context's nodes)."""
         img_skips = self.image_backbone.encode(self.normalize_image(image))
         img_map_c, img_map_f = img_skips[-1], self.image_backbone.decode(img_skips)
         pcd_skips, pcd_f = pcd[:-1], pcd[-1]
@@ -160,7 +164,8 @@ class Stage1Net(nn.Module):
         img_feats_f = img_map_f.flatten(2).squeeze(0).transpose(0, 1)  # (H_f*W_f, C_f)
         pcd_feats_f = pcd_f
         if self.fine_context_k:
-            img_ctx, pcd_ctx = self.fine_context(img_tok, pcd_tok, (h_c, w_c), img_map_f.shape[-2:], points)
+            img_ctx, pcd_ctx = self.fine_context(img_tok, pcd_tok, (h_c, w_c), img_map_f.shape[-2:], points,
+                                                 neighbors, upsampling)  # fmt: skip
             img_feats_f, pcd_feats_f = (
                 self.add_context(img_feats_f, img_ctx),
                 self.add_context(pcd_feats_f, pcd_ctx),
@@ -223,25 +228,46 @@ class Stage1Net(nn.Module):
         hw_c: tuple[int, int],
         hw_f: tuple[int, int],
         points: list[Tensor],
+        neighbors: list[Tensor],
+        upsampling: list[Tensor],
     ) -> tuple[Tensor, Tensor]:
         """The transformer tokens img_tok (H_c*W_c, d) / pcd_tok (N_c, d) carried to the fine level ->
         (H_f*W_f, C_f) bilinear over the patch grid, (N_0, C_f) inverse-distance weighted over the
-        ``fine_context_k`` nearest nodes of each level-0 point. Both vary inside a patch / node, so they give
-        the fine matching (which runs inside matched patch pairs) a cross-modal sense of position."""
+        ``fine_context_k`` nearest nodes of each level-0 point (:meth:`context_nodes`). Both vary inside a
+        patch / node, so they give the fine matching (which runs inside matched patch pairs) a cross-modal
+        sense of position."""
         h_c, w_c = hw_c
         img = self.img_ctx(img_tok).transpose(0, 1).reshape(1, -1, h_c, w_c)
         img = F.interpolate(img, size=tuple(hw_f), mode="bilinear", align_corners=False)
         img = img.flatten(2).squeeze(0).transpose(0, 1)
+        dist, idx = self.context_nodes(points, neighbors, upsampling)
+        n_c = points[-1].shape[0]
+        w = torch.where(idx < n_c, 1.0 / (dist + 1e-3), torch.zeros_like(dist))
+        w = w / w.sum(dim=1, keepdim=True)
+        pcd = (gather_padded(self.pcd_ctx(pcd_tok), idx) * w.unsqueeze(-1)).sum(dim=1)
+        return img, pcd
+
+    def context_nodes(
+        self, points: list[Tensor], neighbors: list[Tensor], upsampling: list[Tensor]
+    ) -> tuple[Tensor, Tensor]:
+        """The ``fine_context_k`` nearest nodes of each level-0 point -> (distances (N_0, k), node indices
+        (N_0, k), pad N_c). ``transformer.fine_context_search``: "pyramid" searches the radius neighbours
+        (``neighbors[-1]``) of the node that the upsampling chain gives the point; "all" every node."""
         pts, nodes, k = points[0], points[-1], self.fine_context_k
+        if self.fine_context_search == "pyramid":
+            nearest = upsampling[0]
+            for up in upsampling[1:]:
+                nearest = up[nearest]  # level 0 -> its nearest point of each coarser level -> a node
+            sq, idx = knn_among_neighbors(pts, nodes, nearest, neighbors[-1], k)
+            if idx.shape[1] < k:  # fewer neighbour slots than k: pad (weight 0)
+                pad = k - idx.shape[1]
+                sq = torch.cat([sq, torch.full_like(sq[:, :1], 1e12).expand(-1, pad)], dim=1)
+                idx = torch.cat([idx, torch.full_like(idx[:, :1], nodes.shape[0]).expand(-1, pad)], dim=1)
+            return torch.sqrt(sq), idx
         # k - 1 far dummy nodes keep topk's k static for any node count (exportable); their weight is 0
         far = torch.full((k - 1, 3), 1e4, dtype=nodes.dtype, device=nodes.device)
-        dist, idx = torch.topk(torch.cdist(pts, torch.cat([nodes, far])), k, dim=1, largest=False)  # (N_0, k)
-        w = torch.where(idx < nodes.shape[0], 1.0 / (dist + 1e-3), torch.zeros_like(dist))
-        w = w / w.sum(dim=1, keepdim=True)
-        ctx = self.pcd_ctx(pcd_tok)
-        ctx = torch.cat([ctx, torch.zeros_like(ctx[:1]).expand(k - 1, -1)])
-        pcd = (ctx[idx] * w.unsqueeze(-1)).sum(dim=1)
-        return img, pcd
+        dist, idx = torch.topk(torch.cdist(pts, torch.cat([nodes, far])), k, dim=1, largest=False)
+        return dist, torch.where(idx < nodes.shape[0], idx, torch.full_like(idx, nodes.shape[0]))
 
     def forward(
         self,

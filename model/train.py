@@ -59,11 +59,12 @@ class Stage1Training(nn.Module):
         """inputs: (images (K, 3, H, W), points, neighbors, subsampling, upsampling) of one fragment; t: the
         targets of each image (a list of K, or one dict for K = 1). The point side runs once; the losses are
         the means over the K images."""
-        image, points = inputs[0], inputs[1]
+        image, points, neighbors, _, upsampling = inputs
         views = t if isinstance(t, list) else [t]
         with torch.autocast(image.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             pcd = self.net.point_features(*inputs[1:])
-            feats = [self.net.image_features(image[k : k + 1], points, pcd) for k in range(len(views))]
+            feats = [self.net.image_features(image[k : k + 1], points, pcd, neighbors, upsampling)
+                     for k in range(len(views))]  # fmt: skip
         terms = [self._losses(f, tk) for f, tk in zip(feats, views)]
         return {key: sum(x[key] for x in terms) / len(terms) for key in terms[0]}
 

@@ -72,10 +72,12 @@ def test_radius_neighbors_matches_brute_force(limit):
     np.testing.assert_array_equal(counts, np.minimum(full, limit))  # truncated to the limit
 
 
-def test_pyramid_levels_and_indices():
+@pytest.mark.parametrize("workers", [1, 2, -1])
+def test_pyramid_levels_and_indices(workers):
+    """Every index against the brute force, whatever the KD-tree threads (``workers``)."""
     pts = _cloud(4000, 4)
     cfg = PyramidConfig(num_stages=3, base_voxel=0.08, radius_factor=2.5, neighbor_limits=(20, 25, 30))
-    pyr = build_pyramid(pts, cfg)
+    pyr = build_pyramid(pts, cfg, workers=workers)
     assert pyr.num_levels == 3
     sizes = [len(p) for p in pyr.points]
     assert sizes[0] > sizes[1] > sizes[2]

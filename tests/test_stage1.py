@@ -214,13 +214,18 @@ def test_export_tiny_network_to_onnx_dynamic_points(cfg, sample, tmp_path, varia
         assert np.abs(a - b).max() <= 1e-4 * max(1.0, np.abs(b).max())
 
 
-def test_fine_context_starts_neutral_and_interpolates(cfg, sample):
+@pytest.mark.parametrize("search", ["pyramid", "all"])
+def test_fine_context_starts_neutral_and_interpolates(cfg, sample, search):
     """transformer.fine_context: zero-initialised, so a net loaded from one without it gives the same
     features; with weights, a point on a node takes that node's token, points between nodes a blend, and the
-    image context is the bilinear upsampling of the patch tokens."""
+    image context is the bilinear upsampling of the patch tokens; both node searches
+    (transformer.fine_context_search)."""
     torch.manual_seed(0)
     base = Stage1Net(cfg).eval()
-    net = Stage1Net(_with_fine_context(cfg)).eval()
+    ctx_cfg = _with_fine_context(cfg)
+    net = Stage1Net(
+        ctx_cfg.replace(transformer=dataclasses.replace(ctx_cfg.transformer, fine_context_search=search))
+    ).eval()
     missing, unexpected = net.load_state_dict(base.state_dict(), strict=False)
     assert sorted(missing) == ["img_ctx.bias", "img_ctx.weight", "pcd_ctx.bias", "pcd_ctx.weight"]
     assert not unexpected
@@ -233,9 +238,11 @@ def test_fine_context_starts_neutral_and_interpolates(cfg, sample):
     d = cfg.transformer.d_model
     nodes = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]])
     points = [torch.tensor([[0.0, 0, 0], [0.5, 0, 0], [0.25, 0, 0]]), nodes]
+    neighbors = [None, torch.argsort(torch.cdist(nodes, nodes), dim=1)]  # every node, nearest first
+    upsampling = [torch.argmin(torch.cdist(points[0], nodes), dim=1)]
     pcd_tok, img_tok = torch.randn(4, d), torch.randn(6, d)
     with torch.no_grad():
-        img, pcd = net.fine_context(img_tok, pcd_tok, (2, 3), (4, 6), points)
+        img, pcd = net.fine_context(img_tok, pcd_tok, (2, 3), (4, 6), points, neighbors, upsampling)
         node_ctx, img_ctx = net.pcd_ctx(pcd_tok), net.img_ctx(img_tok)
     for i, dist in enumerate([torch.tensor([0.0, 1.0, 2.0]), torch.tensor([0.5, 0.5, 4.25**0.5])]):
         w = 1.0 / (dist + 1e-3)  # the 3 nearest nodes 0, 1, 2 of points 0 and 1

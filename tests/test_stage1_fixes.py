@@ -203,6 +203,52 @@ def test_idw_upsampling_matches_its_float64_oracle_on_a_pyramid():
     assert np.abs(fast - feats[pyr.upsampling[0]]).max() > 0.1  # it blends; nearest does not
 
 
+def test_fine_context_pyramid_search_finds_the_brute_force_nodes(cfg):
+    """transformer.fine_context_search: "pyramid" (the radius neighbours of the upsampling chain's node)
+    against "all" (the full distance matrix, the reference) on a 3-level pyramid of a seeded room-like cloud:
+    the same k nodes for almost every point, so the same context. Against a float64 brute force the
+    pyramid's direct differences are exact to float32; "all" (torch.cdist's |a|^2 - 2ab + |b|^2) is off by up
+    to ~1e-3 m near a node."""
+    from grip.runtime.pyramid import PyramidConfig, build_pyramid
+
+    rng = np.random.default_rng(1)
+    floor = rng.uniform([0, 0, 0], [2, 2, 0.02], (6000, 3))
+    wall = rng.uniform([0, 0, 0], [2, 0.02, 1.5], (3000, 3))
+    box = rng.uniform([0.5, 0.5, 0], [1.0, 1.0, 0.5], (3000, 3))
+    cloud = np.concatenate([floor, wall, box]).astype(np.float32)
+    pyr = build_pyramid(cloud, PyramidConfig(3, 0.05, 2.5, (40, 40, 40), 100_000))
+    points = [torch.from_numpy(x) for x in pyr.points]
+    neighbors = [torch.from_numpy(x) for x in pyr.neighbors]
+    upsampling = [torch.from_numpy(x) for x in pyr.upsampling]
+    cfg = _transformer(cfg, fine_context=True)
+    found = {}
+    for search in ("pyramid", "all"):
+        net = Stage1Net(_transformer(cfg, fine_context_search=search)).eval()
+        found[search] = [x.numpy() for x in net.context_nodes(points, neighbors, upsampling)]
+    (d_p, i_p), (d_a, i_a) = found["pyramid"], found["all"]
+    same = (np.sort(i_p, axis=1) == np.sort(i_a, axis=1)).all(axis=1)
+    assert same.mean() > 0.999
+    d64 = np.linalg.norm(pyr.points[0][:, None].astype(np.float64) - pyr.points[-1][None], axis=-1)
+    brute = np.sort(d64, axis=1)[:, :3]
+    assert np.abs(np.sort(d_p, axis=1) - brute)[same].max() < 1e-5
+    assert np.abs(np.sort(d_a, axis=1) - brute).max() < 2e-3
+    with torch.no_grad():  # the context itself: equal where the nodes are
+        tok = torch.randn(
+            len(pyr.points[-1]), cfg.transformer.d_model, generator=torch.Generator().manual_seed(0)
+        )
+        img_tok = torch.zeros(12, cfg.transformer.d_model)
+        ctx = {}
+        for search in ("pyramid", "all"):
+            net = Stage1Net(_transformer(cfg, fine_context_search=search)).eval()
+            torch.nn.init.normal_(net.pcd_ctx.weight, generator=torch.Generator().manual_seed(1))
+            ctx[search] = net.fine_context(img_tok, tok, (3, 4), (6, 8), points, neighbors, upsampling)[
+                1
+            ].numpy()
+    scale = np.abs(ctx["all"]).max()
+    assert np.abs(ctx["pyramid"] - ctx["all"])[same].max() < 0.01 * scale
+    assert np.abs(ctx["pyramid"] - ctx["all"])[same].mean() < 1e-4 * scale
+
+
 def test_idw_config_builds_a_decoder_that_uses_it(cfg, sample):
     """The network with point.upsampling idw runs, and its fine point features differ from the nearest
     decoder's with the same weights (the coarse outputs are the same: the encoder is shared)."""

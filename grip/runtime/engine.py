@@ -84,6 +84,8 @@ class Registrar:
         verify: bool = True,
     ) -> None:
         self.bundle: Bundle = load_bundle(DEFAULT_BUNDLE if bundle_dir is None else bundle_dir, verify=verify)
+        # the preprocessing's KD-tree queries use as many threads as onnxruntime (None: all cores)
+        self.workers = -1 if intra_op_threads is None else int(intra_op_threads)
         opts = session_options(intra_op_threads)
         path = self.bundle.graphs["stage1"]
         try:
@@ -159,7 +161,7 @@ class Registrar:
         t0 = time.perf_counter()
         initial_pose = check_initial_pose(initial_pose)
         hypotheses = check_hypotheses(hypotheses)
-        prep = preprocess.prepare(image_rgb, cloud, K, self.spec, source=source)
+        prep = preprocess.prepare(image_rgb, cloud, K, self.spec, source=source, workers=self.workers)
         timings = {"preprocess": 1000.0 * (time.perf_counter() - t0)}
         return self.register_prepared(prep, initial_pose, solver=solver, seed=seed, stage=stage,
                                       timings=timings, t_start=t0, hypotheses=hypotheses)  # fmt: skip

@@ -79,11 +79,11 @@ def subset(points: np.ndarray, count: int | None, rng: np.random.Generator) -> n
 
 
 def prepare_points(
-    cloud: np.ndarray, spec: InferenceSpec
+    cloud: np.ndarray, spec: InferenceSpec, *, workers: int = 1
 ) -> tuple[Pyramid, np.ndarray, np.ndarray, np.ndarray]:
     """cloud (N, 3) float32 (already subset / augmented) -> (pyramid, pcd_patch_index (N_c, S),
-    pcd_patch_mask (N_c, S), pcd_node_mask (N_c,))."""
-    pyr = build_pyramid(cloud, spec.pyramid)
+    pcd_patch_mask (N_c, S), pcd_node_mask (N_c,)). ``workers``: the pyramid's KD-tree query threads."""
+    pyr = build_pyramid(cloud, spec.pyramid, workers=workers)
     m = spec.matching
     index, mask, node_mask = point_patches(
         pyr.points[0], pyr.points[-1], m.patch_max_points, m.patch_min_points
@@ -98,17 +98,19 @@ def image_patch_index(spec: InferenceSpec) -> np.ndarray:
 
 
 def prepare(
-    rgb: np.ndarray, cloud: np.ndarray, K: np.ndarray, spec: InferenceSpec, *, source: str = "cloud"
-) -> Prepared:
+    rgb: np.ndarray, cloud: np.ndarray, K: np.ndarray, spec: InferenceSpec, *, source: str = "cloud",
+    workers: int = 1,
+) -> Prepared:  # fmt: skip
     """Inference inputs of an image (H, W, 3) uint8, a cloud (N, 3) and K (3, 3), no ground truth. The
     cloud is validated (GripInputError naming ``source``), reduced to the seeded subset of
-    ``spec.test_points`` and must keep >= 2 coarse nodes after voxel subsampling."""
+    ``spec.test_points`` and must keep >= 2 coarse nodes after voxel subsampling. ``workers``: the
+    pyramid's KD-tree query threads (-1: all cores; the result does not depend on it)."""
     K = validate_intrinsics(K)
     cloud = io.validate_points(cloud, source)
     image, K_input = prepare_image(rgb, K, spec.input_hw)
     cloud = subset(cloud, spec.test_points, np.random.default_rng(0))
     try:
-        pyr, pcd_idx, pcd_mask, node_mask = prepare_points(cloud, spec)
+        pyr, pcd_idx, pcd_mask, node_mask = prepare_points(cloud, spec, workers=workers)
     except GripInputError as exc:
         raise GripInputError(source, str(exc).split(": ", 1)[-1], field="count") from None
     nodes = len(pyr.points[-1])

@@ -80,17 +80,22 @@ def voxel_subsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def radius_neighbors(queries: np.ndarray, support: np.ndarray, radius: float, limit: int) -> np.ndarray:
+def radius_neighbors(
+    queries: np.ndarray, support: np.ndarray, radius: float, limit: int, *, tree: cKDTree | None = None,
+    workers: int = 1,
+) -> np.ndarray:  # fmt: skip
     """Indices of the ``support`` points within ``radius`` of each query, nearest first, at most
-    ``limit`` of them, padded with ``len(support)``. (M,3), (N,3) -> (M, limit) int64."""
+    ``limit`` of them, padded with ``len(support)``. (M,3), (N,3) -> (M, limit) int64. ``tree``: a cKDTree
+    of ``support`` already built; ``workers``: cKDTree.query's threads (-1: all cores; the result does not
+    depend on it)."""
     n = len(support)
     if len(queries) == 0:
         return np.zeros((0, limit), dtype=np.int64)
     if n == 0:
         return np.full((len(queries), limit), 0, dtype=np.int64)
-    tree = cKDTree(support)
+    tree = cKDTree(support) if tree is None else tree
     k = min(limit, n)
-    dist, idx = tree.query(queries, k=k, distance_upper_bound=radius)
+    dist, idx = tree.query(queries, k=k, distance_upper_bound=radius, workers=workers)
     idx = np.asarray(idx, dtype=np.int64).reshape(len(queries), k)
     dist = np.asarray(dist).reshape(len(queries), k)
     idx[~np.isfinite(dist)] = n  # cKDTree already uses n for missing ones; be explicit
@@ -99,11 +104,15 @@ def radius_neighbors(queries: np.ndarray, support: np.ndarray, radius: float, li
     return idx
 
 
-def nearest_neighbor(queries: np.ndarray, support: np.ndarray) -> np.ndarray:
-    """Index of the nearest support point of each query. (M,3), (N,3) -> (M,) int64."""
+def nearest_neighbor(
+    queries: np.ndarray, support: np.ndarray, *, tree: cKDTree | None = None, workers: int = 1
+) -> np.ndarray:
+    """Index of the nearest support point of each query. (M,3), (N,3) -> (M,) int64 (``tree``,
+    ``workers``: as in :func:`radius_neighbors`)."""
     if len(queries) == 0:
         return np.zeros((0,), dtype=np.int64)
-    _, idx = cKDTree(support).query(queries, k=1)
+    tree = cKDTree(support) if tree is None else tree
+    _, idx = tree.query(queries, k=1, workers=workers)
     return np.asarray(idx, dtype=np.int64).reshape(-1)
 
 
@@ -126,8 +135,9 @@ def level_points(points: np.ndarray, config: PyramidConfig) -> list[np.ndarray]:
     return levels
 
 
-def build_pyramid(points: np.ndarray, config: PyramidConfig) -> Pyramid:
-    """Voxel levels and neighbour indices for one cloud. points (N,3) -> Pyramid."""
+def build_pyramid(points: np.ndarray, config: PyramidConfig, *, workers: int = 1) -> Pyramid:
+    """Voxel levels and neighbour indices for one cloud. points (N,3) -> Pyramid. One cKDTree per level
+    serves all three queries on it; ``workers``: the queries' threads (-1: all cores; same result)."""
     if len(config.neighbor_limits) != config.num_stages:
         raise GripInputError(
             "config",
@@ -137,13 +147,18 @@ def build_pyramid(points: np.ndarray, config: PyramidConfig) -> Pyramid:
     levels = level_points(points, config)
     if len(levels[-1]) == 0:
         raise GripInputError("cloud", "no points left after voxel subsampling", field="values")
+    trees = [cKDTree(pts) for pts in levels]
     neighbors, subsampling, upsampling = [], [], []
     for level, pts in enumerate(levels):
         limit = int(config.neighbor_limits[level])
-        neighbors.append(radius_neighbors(pts, pts, config.radius(level), limit))
+        radius = config.radius(level)
+        neighbors.append(radius_neighbors(pts, pts, radius, limit, tree=trees[level], workers=workers))
         if level + 1 < len(levels):
-            subsampling.append(radius_neighbors(levels[level + 1], pts, config.radius(level), limit))
-            upsampling.append(nearest_neighbor(pts, levels[level + 1]))
+            coarser = levels[level + 1]
+            subsampling.append(
+                radius_neighbors(coarser, pts, radius, limit, tree=trees[level], workers=workers)
+            )
+            upsampling.append(nearest_neighbor(pts, coarser, tree=trees[level + 1], workers=workers))
     return Pyramid(levels, neighbors, subsampling, upsampling)
 
 

@@ -1,0 +1,166 @@
+"""Where the engine's time goes and what the candidate speed-ups buy (issue 27 part 4), in one run so the
+ratios share the machine's load.
+
+    python benchmarks/engine_options.py [--bundle NAME=DIR ...] [--pair data/sun3d-bench:0] [--runs 15]
+        [--profile] [--json OUT]
+
+On one benchmark pair (default: SUN3D pair 0, 640x480, 154k points), interleaving the variants run by run:
+
+- the stage-1 graph of each bundle in onnxruntime: 1 and 2 intra-op threads, graph optimisation BASIC
+  instead of the default ALL, and dynamic int8 quantisation of its MatMul / Gemm weights
+  (``onnxruntime.quantization.quantize_dynamic``), with the largest output difference against the default
+  session (an int8 graph must keep its accuracy: paired IR through ``grip eval --bundle`` before it ships);
+- the preprocessing (``grip.runtime.preprocess.prepare``) with the KD-tree queries on 1 thread and on all
+  cores (``workers=-1``; the same pyramid);
+- one whole registration (``Registrar.register``) per bundle at 1 and 2 threads (onnxruntime and KD-trees).
+
+Prints the median ms of each and its ratio to the first row of its group. ``--profile`` adds onnxruntime's
+per-operator time of each bundle's stage-1 graph (one thread), the top operator types and nodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from grip.data.benchmark import load_pairs
+from grip.runtime import preprocess
+from grip.runtime.engine import Registrar
+
+
+def session(path: Path, threads: int, level: str = "all", profile: str | None = None) -> ort.InferenceSession:
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    opts.inter_op_num_threads = 1
+    opts.intra_op_num_threads = threads
+    opts.graph_optimization_level = {
+        "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+        "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+    }[level]
+    if profile:
+        opts.enable_profiling = True
+        opts.profile_file_prefix = profile
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def interleaved(fns: dict[str, Callable[[], Any]], runs: int, warmup: int = 2) -> dict[str, float]:
+    """Median ms of each callable, the callables alternating run by run."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for r in range(runs + warmup):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            if r >= warmup:
+                times[k].append(1000.0 * (time.perf_counter() - t))
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def profile_ops(
+    path: Path, feeds: dict[str, np.ndarray], folder: Path, runs: int = 5, warmup: int = 2
+) -> dict[str, Any]:
+    """onnxruntime's per-node kernel time of one graph, one thread, the ``warmup`` first runs left out ->
+    {"total", "op_types", "nodes"} in ms per run (the 10 largest of each)."""
+    sess = session(path, 1, profile=str(folder / "profile"))
+    names = [i.name for i in sess.get_inputs()]
+    for _ in range(runs + warmup):
+        sess.run(None, {k: feeds[k] for k in names})
+    events = json.loads(Path(sess.end_profiling()).read_text())
+    starts = sorted(e["ts"] for e in events if e.get("cat") == "Session" and e["name"] == "model_run")
+    by_op: collections.Counter[str] = collections.Counter()
+    by_node: collections.Counter[str] = collections.Counter()
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time") and e["ts"] >= starts[warmup]:
+            by_op[e["args"]["op_name"]] += e["dur"] / 1000.0 / runs
+            by_node[e["name"].removesuffix("_kernel_time")] += e["dur"] / 1000.0 / runs
+    return {"total": sum(by_op.values()), "op_types": dict(by_op.most_common(10)),
+            "nodes": dict(by_node.most_common(10))}  # fmt: skip
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bundle", action="append", metavar="NAME=DIR",
+                    help="bundle(s) to time (default: shipped=weights/default.bundle)")  # fmt: skip
+    ap.add_argument("--pair", default="data/sun3d-bench:0", metavar="BENCH[:I]")
+    ap.add_argument("--runs", type=int, default=15)
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    bundles = dict(b.split("=", 1) for b in (args.bundle or ["shipped=weights/default.bundle"]))
+    bench, _, index = args.pair.partition(":")
+    pair = load_pairs(Path(bench), "test")[int(index or 0)]
+    rgb, cloud = pair.read_image(), pair.read_cloud()
+    regs = {name: {t: Registrar(d, intra_op_threads=t) for t in (1, 2)} for name, d in bundles.items()}
+    first = regs[next(iter(regs))][1]
+    prep = preprocess.prepare(rgb, cloud, pair.K, first.spec)
+    feeds = preprocess.network_feeds(prep.image, prep.pyramid)
+    result: dict[str, Any] = {"pair": args.pair, "points": int(len(cloud)), "runs": args.runs,
+                              "level0_points": int(len(prep.pyramid.points[0])), "groups": {}}  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        sessions, refs = {}, {}
+        for name, d in bundles.items():
+            graph = Path(d) / "stage1.onnx"
+            int8 = Path(tmp) / f"{name}-int8.onnx"
+            quantize_dynamic(
+                graph, int8, op_types_to_quantize=["MatMul", "Gemm"], weight_type=QuantType.QInt8
+            )
+            sessions.update({f"{name} 1 thread": session(graph, 1), f"{name} 2 threads": session(graph, 2),
+                             f"{name} BASIC": session(graph, 1, "basic"),
+                             f"{name} int8 MatMul": session(int8, 1)})  # fmt: skip
+            refs[name] = sessions[f"{name} 1 thread"]
+
+        def runner(sess: ort.InferenceSession) -> Callable[[], Any]:
+            f = {i.name: feeds[i.name] for i in sess.get_inputs()}
+            return lambda: sess.run(None, f)
+
+        stage1 = interleaved({k: runner(s) for k, s in sessions.items()}, args.runs)
+        errors = {}
+        for k, s in sessions.items():
+            ref = refs[k.split(" ")[0]]
+            outs = runner(s)()
+            ref_outs = runner(ref)()
+            errors[k] = max(float(np.abs(a - b).max()) for a, b in zip(outs, ref_outs))
+        result["groups"]["stage-1 graph"] = {k: {"ms": v, "max_diff": errors[k]} for k, v in stage1.items()}
+        pre = interleaved({
+            "KD-trees 1 thread": lambda: preprocess.prepare(rgb, cloud, pair.K, first.spec, workers=1),
+            "KD-trees all cores": lambda: preprocess.prepare(rgb, cloud, pair.K, first.spec, workers=-1),
+        }, args.runs)  # fmt: skip
+        result["groups"]["preprocess"] = {k: {"ms": v} for k, v in pre.items()}
+        whole = interleaved({
+            f"{name} {t} thread{'s' if t > 1 else ''}": (lambda r=r: r.register(rgb, cloud, pair.K))
+            for name, by_t in regs.items() for t, r in by_t.items()
+        }, args.runs)  # fmt: skip
+        result["groups"]["registration"] = {k: {"ms": v} for k, v in whole.items()}
+        if args.profile:
+            result["profile"] = {name: profile_ops(Path(d) / "stage1.onnx", feeds, Path(tmp))
+                                 for name, d in bundles.items()}  # fmt: skip
+    print(
+        f"{args.pair}: {result['points']} points, {result['level0_points']} at level 0; median of {args.runs}"
+    )
+    for group, rows in result["groups"].items():
+        print(f"\n| {group} | ms | x first row | max output diff |\n|---|---:|---:|---:|")
+        base = next(iter(rows.values()))["ms"]
+        for k, row in rows.items():
+            diff = f"{row['max_diff']:.2g}" if "max_diff" in row else ""
+            print(f"| {k} | {row['ms']:.1f} | {row['ms'] / base:.2f} | {diff} |")
+    for name, p in result.get("profile", {}).items():
+        print(f"\n{name}: stage-1 graph, 1 thread, ms per operator type (of {p['total']:.1f} ms in kernels):")
+        print(", ".join(f"{k} {v:.1f}" for k, v in p["op_types"].items()))
+        print("largest nodes: " + ", ".join(f"{k} {v:.1f}" for k, v in p["nodes"].items()))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -116,8 +116,9 @@ def bundle_pair(
     from grip.runtime.pipeline import perturbed_pose
 
     rgb, depth, cloud = pair.read_image(), pair.read_depth(max_depth=preprocess.MAX_DEPTH), pair.read_cloud()
-    prep = preprocess.prepare(rgb, cloud, pair.K, registrar.spec, source=str(pair.cloud),
-                              workers=registrar.workers)
+    prep = preprocess.prepare(
+        rgb, cloud, pair.K, registrar.spec, source=str(pair.cloud), workers=registrar.workers
+    )
     masks = {}
     if depth_mask:
         _, patch_mask, pixel_mask = preprocess.depth_masks(depth, registrar.spec)

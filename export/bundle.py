@@ -67,11 +67,12 @@ def _rel(got: np.ndarray, ref: np.ndarray) -> float:
 
 
 def model_info(card: dict[str, Any], weights: Path, name: str) -> dict[str, Any]:
-    """{"name", "version", "sha256", "stage"} of a checkpoint (sha256: the card's, else the weights')."""
+    """{"name", "version", "sha256", "stage"} of a checkpoint (name: the published name a card from
+    tools.publish carries, else ``name``, the config's; sha256: the card's, else the weights')."""
     sha = card.get("sha256") or hashlib.sha256(weights.read_bytes()).hexdigest()
     stage = checkpoint_stage(card)
     version = card.get("version") or f"stage{stage}-step{card.get('step')}"
-    return {"name": name, "version": str(version), "sha256": sha, "stage": stage}
+    return {"name": str(card.get("name") or name), "version": str(version), "sha256": sha, "stage": stage}
 
 
 def _packages() -> dict[str, str]:

@@ -150,7 +150,10 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert weights == tmp_path / "pub" / "tiny.safetensors"
     full, cfg, _ = load_checkpoint(run)  # the run folder: its best checkpoint, as published
     half, _, card = load_checkpoint(weights)
-    assert card["dtype"] == "float16" and len(card["sha256"]) == 64
+    assert card["dtype"] == "float16" and len(card["sha256"]) == 64 and card["name"] == "tiny"
+    from export.bundle import model_info
+
+    assert model_info(card, weights, "config-name")["name"] == "tiny"  # a bundle names the published model
     assert card["data"] == "toy bench" and card["evaluations"]["toy_test"]["mean"] == merged["mean"]
     tuned = publish(run, tmp_path / "pub" / "tuned", matching={"coarse_k": 1, "fine_min_similarity": 0.3})
     _, tuned_cfg, tuned_card = load_checkpoint(tuned)

@@ -36,6 +36,7 @@ def test_committed_weights_match_their_card_and_load(card_path):
     assert hashlib.sha256(weights.read_bytes()).hexdigest() == card["sha256"]
     assert weights.stat().st_size <= 25e6
     assert {"data", "command", "evaluations"} <= set(card)
+    assert card["name"] == card_path.stem  # what a bundle exported from it calls the model
     if card.get("stage", 1) == 2:
         load_stage2_checkpoint(weights)
         return

@@ -74,7 +74,7 @@ def publish(
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     keys = ("stage", "step", "epoch", "metrics", "best", "config", "format", "stage1")
     keep = {k: card[k] for k in keys if k in card}
-    keep.update(dtype="float16" if half else "float32", sha256=digest, source=str(src))
+    keep.update(name=out.name, dtype="float16" if half else "float32", sha256=digest, source=str(src))
     if matching:
         keep["config"] = config
         keep["matching_changed"] = {k: [card["config"]["matching"].get(k), v] for k, v in matching.items()}

@@ -347,3 +347,61 @@ def test_motion_blur_integrates_the_exposure_along_the_path(tmp_path: Path):
     )
     with pytest.raises(GripInputError, match="--motion-blur"):
         generate(tmp_path / "bad", motion_blur=1.5, **args)
+
+
+def test_std_normal_cdf_matches_math_erf():
+    x = np.linspace(-6, 6, 241).astype(np.float32)
+    ref = np.array([0.5 * (1 + __import__("math").erf(v / np.sqrt(2))) for v in x.astype(np.float64)])
+    assert np.abs(sensor.std_normal_cdf(x) - ref).max() < 2e-7 + 1e-6
+
+
+def test_dark_surface_holes_follow_the_albedo_and_form_blotches():
+    """sensor.dark_surface_holes: the hole share is strength x (1 - albedo / DARK_ALBEDO), none on bright
+    surfaces, and the holes are spatially coherent (their neighbours are holes far more often than chance)."""
+    H, W = 240, 320
+    rng = np.random.default_rng(0)
+    bank = sensor.NoiseBank.make(rng, H, W)
+    albedo = np.full((H, W), 0.5, np.float32)
+    albedo[:, : W // 2] = 0.0  # black left half
+    albedo[: H // 2, : W // 2] = sensor.DARK_ALBEDO / 2  # dark grey top-left quarter
+    shares = {"black": [], "grey": [], "bright": []}
+    for _ in range(8):
+        holes = sensor.dark_surface_holes(albedo, 0.6, bank, rng)
+        shares["black"].append(holes[H // 2 :, : W // 2].mean())
+        shares["grey"].append(holes[: H // 2, : W // 2].mean())
+        shares["bright"].append(holes[:, W // 2 :].mean())
+    assert np.mean(shares["black"]) == pytest.approx(0.6, abs=0.06)
+    assert np.mean(shares["grey"]) == pytest.approx(0.3, abs=0.06)
+    assert max(shares["bright"]) == 0.0
+    black = holes[H // 2 :, : W // 2]
+    p = black.mean()
+    p_right = (black[:, 1:] & black[:, :-1]).mean() / max(black[:, :-1].mean(), 1e-9)
+    assert p_right > p + 0.5 * (1 - p)  # a hole's right neighbour is a hole much more often than chance
+
+
+def test_dark_holes_option_only_removes_depth_on_dark_surfaces(tmp_path: Path):
+    """grip data synth --dark-holes: colour and poses unchanged, depth only lost (never moved), on surfaces
+    darker than DARK_ALBEDO, recorded in scene.json; off, the files are those of a run without it."""
+    from grip.data.synth.generate import camera_matrix as K_of
+    from grip.data.synth.render import Renderer
+
+    args = dict(scenes=1, sequences=1, frames=2, size=(96, 72), seed=7, test_every=2, progress=False)
+    generate(tmp_path / "plain", **args)
+    generate(tmp_path / "dark", dark_holes=1.0, **args)
+    plain, dark = _files(tmp_path / "plain"), _files(tmp_path / "dark")
+    for name in plain:
+        if not name.endswith(".depth.png") and not name.endswith("scene.json"):
+            assert plain[name] == dark[name], name
+    meta = json.loads((tmp_path / "dark" / "synth-000" / "scene.json").read_text())
+    assert meta["dark_holes"] == {"strength": 1.0, "albedo_below": sensor.DARK_ALBEDO}
+    assert "dark_holes" not in json.loads((tmp_path / "plain" / "synth-000" / "scene.json").read_text())
+    scene = build_scene(7, 0, 2)
+    poses = sequence_poses(scene, 7, 0, 1, 2)
+    fr = Renderer(scene, K_of((96, 72)), 96, 72).render(poses[0])
+    a = read_depth(tmp_path / "plain" / "synth-000" / "seq-01" / "frame-000000.depth.png")
+    b = read_depth(tmp_path / "dark" / "synth-000" / "seq-01" / "frame-000000.depth.png")
+    lost = (a > 0) & (b == 0)
+    assert ((b > 0) <= (a > 0)).all() and np.array_equal(a[b > 0], b[b > 0])  # only removed
+    assert lost.any() and (fr.albedo[lost] < sensor.DARK_ALBEDO).all()
+    with pytest.raises(GripInputError, match="--dark-holes"):
+        generate(tmp_path / "bad", dark_holes=1.5, **args)

@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion-blur", type=float, default=0.0, metavar="SHUTTER",
                         help="colour integrated along the camera path over this fraction of the frame "
                              "interval (0 = off, e.g. 0.5; ~4x the render time)")  # fmt: skip
+    parser.add_argument("--dark-holes", type=float, default=0.0, metavar="P",
+                        help="blotches of missing depth on dark surfaces: P = the chance for a black "
+                             "surface's pixel, falling to 0 at linear albedo 0.08 (0 = off, e.g. 0.6)")  # fmt: skip
     parser.add_argument("--only", default=None, metavar="I,J,...",
                         help="render only these scene indices (identical files)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
@@ -63,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         only=parse_only(args.only),
         motion_blur=args.motion_blur,
+        dark_holes=args.dark_holes,
     )
     print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")
     return 0

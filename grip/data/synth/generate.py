@@ -124,16 +124,21 @@ def render_sequence(
     rng: np.random.Generator,
     renderer: Renderer | None = None,
     motion_blur: float = 0.0,
+    dark_holes: float = 0.0,
 ) -> Iterable[tuple[np.ndarray, np.ndarray]]:
     """Yield (colour (H,W,3) uint8, depth (H,W) float32 metres) for every pose. ``motion_blur`` (the shutter
     as a fraction of the frame interval, 0 = off): the colour integrates :data:`MOTION_SUBFRAMES` renders along
-    the camera path of the exposure (linear radiance, before the tone curve); the depth is the frame pose's."""
+    the camera path of the exposure (linear radiance, before the tone curve); the depth is the frame pose's.
+    ``dark_holes`` (0 = off): the chance that a black surface's pixel loses its depth
+    (grip.data.synth.sensor.dark_surface_holes)."""
     W, H = size
     renderer = renderer or Renderer(scene, camera_matrix(size), W, H)
     bank = sensor.NoiseBank.make(rng, H, W)
     params = sensor.ColorParams(vignette=float(rng.uniform(0.1, 0.35)))
     vig = sensor.vignette_map(H, W, params.vignette)
     bias = float(2.0 ** rng.uniform(-0.35, 0.25))
+    # the holes draw from a child stream (spawning leaves rng's own stream, so the colour, untouched)
+    hole_rng = rng.spawn(1)[0] if dark_holes > 0 else None
     log_e = None
     for k, T in enumerate(poses):
         fr = renderer.render(T)
@@ -144,17 +149,19 @@ def render_sequence(
         log_e = ae if log_e is None else 0.85 * log_e + 0.15 * ae
         color = sensor.expose(fr.color, math.exp(log_e) * bias, vig, bank, rng, params)
         depth = sensor.simulate_depth(fr.depth, fr.cos, fr.no_depth, bank, rng)
+        if hole_rng is not None:  # only when on: the files of a run without it stay those of generator 1.x
+            depth[sensor.dark_surface_holes(fr.albedo, dark_holes, bank, hole_rng)] = 0.0
         yield color, depth
 
 
 def _write_sequence(job: tuple) -> int:
-    out_dir, seed, index, seq, frames, size, test_every, clutter, motion_blur, progress_queue = job
+    out_dir, seed, index, seq, frames, size, test_every, clutter, realism, progress_queue = job
     scene = build_scene(seed, index, test_every, clutter)
     poses = sequence_poses(scene, seed, index, seq, frames)
     seq_dir = Path(out_dir) / scene.name / f"seq-{seq:02d}"
     seq_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(_seed_of(seed, index, seq, 0xC0))
-    for k, (color, depth) in enumerate(render_sequence(scene, poses, size, rng, motion_blur=motion_blur)):
+    for k, (color, depth) in enumerate(render_sequence(scene, poses, size, rng, **realism)):
         stem = seq_dir / f"frame-{k:06d}"
         write_image(f"{stem}.color.png", color)
         write_depth(f"{stem}.depth.png", depth)
@@ -173,8 +180,11 @@ def _write_scene_files(
     frames: int,
     size: tuple[int, int],
     clutter: int,
-    motion_blur: float = 0.0,
+    realism: dict[str, float] | None = None,
 ) -> None:
+    """The room's intrinsics, splits and scene.json; ``realism``: the sensor options that are on
+    (render_sequence's motion_blur / dark_holes), recorded in scene.json."""
+    realism = realism or {}
     sdir = out_dir / scene.name
     sdir.mkdir(parents=True, exist_ok=True)
     K = camera_matrix(size)
@@ -205,8 +215,11 @@ def _write_scene_files(
         "pose": "T_world_from_camera (camera-to-world), world z up, metres",
         **scene.summary(),
     }
-    if motion_blur:  # only when on: the files of a run without it stay those of generator 1.x
-        meta["motion_blur"] = {"shutter": float(motion_blur), "subframes": MOTION_SUBFRAMES}
+    # only when on: the files of a run without them stay those of generator 1.x
+    if realism.get("motion_blur"):
+        meta["motion_blur"] = {"shutter": float(realism["motion_blur"]), "subframes": MOTION_SUBFRAMES}
+    if realism.get("dark_holes"):
+        meta["dark_holes"] = {"strength": float(realism["dark_holes"]), "albedo_below": sensor.DARK_ALBEDO}
     body = ",\n".join(f" {json.dumps(k)}: {json.dumps(meta[k])}" for k in sorted(meta))
     (sdir / "scene.json").write_text("{\n" + body + "\n}\n")
 
@@ -236,6 +249,7 @@ def generate(
     progress: bool = True,
     only: Sequence[int] | None = None,
     motion_blur: float = 0.0,
+    dark_holes: float = 0.0,
 ) -> list[Path]:
     """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
 
@@ -243,12 +257,16 @@ def generate(
     ``workers`` > 1 renders sequences in parallel processes (the output is the same). ``clutter`` picks the
     clutter level (grip.data.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0). ``only``: render
     just these scene indices (< ``scenes``), each file identical to the full run's (a room depends on the
-    seed and its index only): one room of a benchmark regenerated without the rest.
+    seed and its index only): one room of a benchmark regenerated without the rest. ``motion_blur`` /
+    ``dark_holes``: sensor realism (render_sequence), off at 0.
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
     if not 0.0 <= motion_blur <= 1.0:
         raise GripInputError("--motion-blur", f"the shutter must lie in [0, 1] of the frame interval, got {motion_blur}")
+    if not 0.0 <= dark_holes <= 1.0:
+        raise GripInputError("--dark-holes", f"the hole probability must lie in [0, 1], got {dark_holes}")
+    realism = {k: float(v) for k, v in (("motion_blur", motion_blur), ("dark_holes", dark_holes)) if v}
     indices = list(range(scenes)) if only is None else sorted({int(i) for i in only})
     if not indices or indices[0] < 0 or indices[-1] >= scenes:
         raise GripInputError("--only", f"scene indices must lie in 0..{scenes - 1}, got {list(only or [])}")
@@ -262,10 +280,10 @@ def generate(
     dirs = []
     for i in indices:
         scene = build_scene(seed, i, test_every, clutter)
-        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter, motion_blur)
+        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter, realism)
         dirs.append(out / scene.name)
     jobs = [
-        (str(out), seed, i, s, frames, size, test_every, clutter, motion_blur)
+        (str(out), seed, i, s, frames, size, test_every, clutter, realism)
         for i in indices
         for s in range(1, sequences + 1)
     ]

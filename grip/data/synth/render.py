@@ -348,13 +348,15 @@ def sample_texture(
 @dataclass
 class Frame:
     """Per-pixel render output: depth z (H,W) float32 (inf: nothing), linear colour (H,W,3) float32,
-    |cos| of the incidence angle (H,W), primitive id (H,W) int16 and a no-depth mask (H,W) (glass)."""
+    |cos| of the incidence angle (H,W), primitive id (H,W) int16, a no-depth mask (H,W) (glass) and the
+    surface's linear albedo luminance (H,W) float32."""
 
     depth: np.ndarray
     color: np.ndarray
     cos: np.ndarray
     prim: np.ndarray
     no_depth: np.ndarray
+    albedo: np.ndarray
 
 
 @dataclass
@@ -453,11 +455,13 @@ class Renderer:
         color = np.take(color_s, inv, axis=0)
         cos = np.take(cos_s, inv)
         no_depth = np.take(emit > 1.0, inv)
+        albedo_lum = np.take(albedo @ np.array([0.2126, 0.7152, 0.0722], np.float32), inv)
         t3 = time.process_time()
         if self.timings is not None:
             for key, dt in (("raycast", t1 - t0), ("surfaces+textures", t2 - t1), ("lighting", t3 - t2)):
                 self.timings[key] = self.timings.get(key, 0.0) + dt
-        return Frame(t, color.reshape(H, W, 3), cos.reshape(H, W), pid, no_depth.reshape(H, W))
+        return Frame(t, color.reshape(H, W, 3), cos.reshape(H, W), pid, no_depth.reshape(H, W),
+                     albedo_lum.reshape(H, W))  # fmt: skip
 
     def _room_hits(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray, d) -> _Hits:
         Lx, Ly, Hz = (np.float32(v) for v in self.scene.size)

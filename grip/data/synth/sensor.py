@@ -7,6 +7,8 @@ Depth (metres, 0 = invalid):
 - holes where the surface is seen at a grazing angle (|cos| below GRAZING_COS, random below 2x that),
   at depth discontinuities (both sides of an edge, plus a projector-shadow band on the far side), on glass,
   as sparse random dropouts, below MIN_RANGE and beyond MAX_RANGE;
+- optionally (``grip data synth --dark-holes P``, :func:`dark_surface_holes`) blotches of missing depth on
+  dark surfaces, whose weak return of the projected infrared pattern real structured-light sensors lose;
 - millimetre quantisation happens when the map is written as a uint16 PNG.
 
 Colour: linear RGB x exposure x vignetting -> filmic tone curve -> gamma 2 -> slight optical blur ->
@@ -20,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import cv2
 import numpy as np
 
@@ -32,6 +36,8 @@ GRAZING_COS = 0.12
 DROPOUT = 0.002
 EDGE_ABS = 0.03  # m
 EDGE_REL = 0.03  # fraction of z
+DARK_ALBEDO = 0.08  # linear albedo luminance below which a surface starts to lose depth (--dark-holes)
+DARK_BLOTCH = 2.5  # px at 640 wide: the smoothing of the noise that shapes the holes into blotches
 
 
 @dataclass
@@ -90,6 +96,31 @@ def simulate_depth(
     bad |= u > 1.0 - DROPOUT
     out[bad] = 0.0
     return out
+
+
+def dark_surface_holes(
+    albedo: np.ndarray, strength: float, bank: NoiseBank, rng: np.random.Generator
+) -> np.ndarray:
+    """Where a dark surface loses its depth: linear albedo luminance (H,W) -> hole mask (H,W) bool.
+    A pixel is a hole with probability ``strength`` x clip(1 - albedo / DARK_ALBEDO, 0, 1) (black: strength,
+    albedo >= DARK_ALBEDO: never); the draws come from spatially smoothed noise with uniform marginals, so the
+    holes are blotches a few pixels wide, as on real sensors, not salt noise."""
+    H, W = albedo.shape
+    sigma = DARK_BLOTCH * W / 640.0
+    n = cv2.GaussianBlur(bank.crop(rng, bank.normal, H, W), (0, 0), sigma)
+    n = n / max(float(n.std()), 1e-6)
+    u = std_normal_cdf(n)
+    p = np.float32(strength) * np.clip(1.0 - albedo / np.float32(DARK_ALBEDO), 0.0, 1.0)
+    return u < p
+
+
+def std_normal_cdf(x: np.ndarray) -> np.ndarray:
+    """Phi(x) elementwise, float32 (Abramowitz-Stegun 7.1.26 erf, |error| < 1.5e-7)."""
+    z = np.abs(x).astype(np.float32) / np.float32(math.sqrt(2.0))
+    t = 1.0 / (1.0 + 0.3275911 * z)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    erf = 1.0 - poly * np.exp(-z * z)
+    return (0.5 * (1.0 + np.sign(x) * erf)).astype(np.float32)
 
 
 @dataclass

@@ -27,8 +27,10 @@ class Settings(BaseSettings):
     queue_size: int = Field(4, ge=0, description="registrations waiting for a worker; more -> 503")
     request_timeout_s: float = Field(60.0, gt=0, description="per-registration limit (queue + work) -> 504")
     ort_threads: int | None = Field(
-        None, ge=1, description="onnxruntime intra-op threads, also the preprocessing's KD-tree threads "
-        "(None: onnxruntime's default, all cores)"
+        None,
+        ge=1,
+        description="onnxruntime intra-op threads, also the preprocessing's KD-tree threads "
+        "(None: onnxruntime's default, all cores)",
     )
     api_key: SecretStr | None = Field(
         None, description="when set, required on every route but health/metrics"

@@ -4,6 +4,7 @@ sensor model and the CLI commands (grip data synth / preview, grip bench synth).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -350,9 +351,10 @@ def test_motion_blur_integrates_the_exposure_along_the_path(tmp_path: Path):
 
 
 def test_std_normal_cdf_matches_math_erf():
+    """sensor.std_normal_cdf (float32 Abramowitz-Stegun) against the float64 math.erf oracle."""
     x = np.linspace(-6, 6, 241).astype(np.float32)
-    ref = np.array([0.5 * (1 + __import__("math").erf(v / np.sqrt(2))) for v in x.astype(np.float64)])
-    assert np.abs(sensor.std_normal_cdf(x) - ref).max() < 2e-7 + 1e-6
+    ref = np.array([0.5 * (1 + math.erf(v / math.sqrt(2))) for v in x.astype(np.float64)])
+    assert np.abs(sensor.std_normal_cdf(x) - ref).max() < 1e-6
 
 
 def test_dark_surface_holes_follow_the_albedo_and_form_blotches():

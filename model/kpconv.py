@@ -68,8 +68,8 @@ def knn_among_neighbors(
     """Each query's ``k`` nearest support points, searched among the support neighbours s_neighbors
     (N_s, H) (pad N_s, nearest first) of its nearest support point ``nearest`` (N_q,) (the pyramid's
     upsampling index): q_points (N_q, 3), s_points (N_s, 3) -> (squared distances (N_q, k'), indices
-    (N_q, k'); a padded slot has index N_s and a squared distance >= 1e12), k' = min(k, H). Exact wherever a query's k nearest lie
-    within that neighbour radius (2.5 voxels of the support level)."""
+    (N_q, k'); a padded slot has index N_s and a squared distance >= 1e12), k' = min(k, H). Exact
+    wherever a query's k nearest lie within that neighbour radius (2.5 voxels of the support level)."""
     cand = s_neighbors[nearest]  # (N_q, H)
     far = torch.full_like(s_points[:1], 1e6)
     sq = ((torch.cat([s_points, far], dim=0)[cand] - q_points.unsqueeze(1)) ** 2).sum(-1)  # (N_q, H)

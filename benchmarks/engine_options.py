@@ -24,7 +24,6 @@ import argparse
 import collections
 import json
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,16 +31,16 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from export.bench_splat import interleaved_medians
 from grip.data.benchmark import load_pairs
 from grip.runtime import preprocess
-from grip.runtime.engine import Registrar
+from grip.runtime.engine import Registrar, session_options
 
 
 def session(path: Path, threads: int, level: str = "all", profile: str | None = None) -> ort.InferenceSession:
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    opts.inter_op_num_threads = 1
-    opts.intra_op_num_threads = threads
+    """The engine's session options (grip.runtime.engine.session_options) at ``threads``, with the graph
+    optimisation ``level`` ("all", onnxruntime's default, or "basic") and optional profiling."""
+    opts = session_options(threads)
     opts.graph_optimization_level = {
         "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
         "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
@@ -50,18 +49,6 @@ def session(path: Path, threads: int, level: str = "all", profile: str | None = 
         opts.enable_profiling = True
         opts.profile_file_prefix = profile
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-
-
-def interleaved(fns: dict[str, Callable[[], Any]], runs: int, warmup: int = 2) -> dict[str, float]:
-    """Median ms of each callable, the callables alternating run by run."""
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for r in range(runs + warmup):
-        for k, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            if r >= warmup:
-                times[k].append(1000.0 * (time.perf_counter() - t))
-    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 def profile_ops(
@@ -107,7 +94,7 @@ def main() -> int:
     result: dict[str, Any] = {"pair": args.pair, "points": int(len(cloud)), "runs": args.runs,
                               "level0_points": int(len(prep.pyramid.points[0])), "groups": {}}  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
-        sessions, refs = {}, {}
+        sessions, bundle_of = {}, {}
         for name, d in bundles.items():
             graph = Path(d) / "stage1.onnx"
             int8 = Path(tmp) / f"{name}-int8.onnx"
@@ -117,29 +104,28 @@ def main() -> int:
             sessions.update({f"{name} 1 thread": session(graph, 1), f"{name} 2 threads": session(graph, 2),
                              f"{name} BASIC": session(graph, 1, "basic"),
                              f"{name} int8 MatMul": session(int8, 1)})  # fmt: skip
-            refs[name] = sessions[f"{name} 1 thread"]
+            bundle_of.update({k: name for k in sessions if k not in bundle_of})
 
         def runner(sess: ort.InferenceSession) -> Callable[[], Any]:
             f = {i.name: feeds[i.name] for i in sess.get_inputs()}
             return lambda: sess.run(None, f)
 
-        stage1 = interleaved({k: runner(s) for k, s in sessions.items()}, args.runs)
-        errors = {}
-        for k, s in sessions.items():
-            ref = refs[k.split(" ")[0]]
-            outs = runner(s)()
-            ref_outs = runner(ref)()
-            errors[k] = max(float(np.abs(a - b).max()) for a, b in zip(outs, ref_outs))
+        stage1 = interleaved_medians({k: runner(s) for k, s in sessions.items()}, args.runs, 2)
+        outputs = {k: runner(s)() for k, s in sessions.items()}
+        errors = {  # against the bundle's default session (1 thread, level ALL)
+            k: max(float(np.abs(a - b).max()) for a, b in zip(out, outputs[f"{bundle_of[k]} 1 thread"]))
+            for k, out in outputs.items()
+        }
         result["groups"]["stage-1 graph"] = {k: {"ms": v, "max_diff": errors[k]} for k, v in stage1.items()}
-        pre = interleaved({
+        pre = interleaved_medians({
             "KD-trees 1 thread": lambda: preprocess.prepare(rgb, cloud, pair.K, first.spec, workers=1),
             "KD-trees all cores": lambda: preprocess.prepare(rgb, cloud, pair.K, first.spec, workers=-1),
-        }, args.runs)  # fmt: skip
+        }, args.runs, 2)  # fmt: skip
         result["groups"]["preprocess"] = {k: {"ms": v} for k, v in pre.items()}
-        whole = interleaved({
+        whole = interleaved_medians({
             f"{name} {t} thread{'s' if t > 1 else ''}": (lambda r=r: r.register(rgb, cloud, pair.K))
             for name, by_t in regs.items() for t, r in by_t.items()
-        }, args.runs)  # fmt: skip
+        }, args.runs, 2)  # fmt: skip
         result["groups"]["registration"] = {k: {"ms": v} for k, v in whole.items()}
         if args.profile:
             result["profile"] = {name: profile_ops(Path(d) / "stage1.onnx", feeds, Path(tmp))

@@ -233,7 +233,7 @@ def _grid(text: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
-def _interleaved_medians(fns: dict[str, Callable[[], object]], repeat: int, warmup: int) -> dict[str, float]:
+def interleaved_medians(fns: dict[str, Callable[[], object]], repeat: int, warmup: int) -> dict[str, float]:
     """Median ms of each function, timed round-robin so that machine load drifts hit all alike."""
     for _ in range(warmup):
         for fn in fns.values():
@@ -270,7 +270,7 @@ def bench_config(n: int, c: int, h: int, w: int, args: argparse.Namespace) -> di
         f, a = splat_op(**leaves, height=h, width=w)
         ((f * gf).sum() + (a * ga).sum()).backward()
 
-    med = _interleaved_medians(
+    med = interleaved_medians(
         {"numpy_ms": numpy_fwd, "torch_fwd_ms": torch_fwd, "torch_fwd_bwd_ms": torch_fwd_bwd},
         args.repeat,
         args.warmup,

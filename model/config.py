@@ -223,10 +223,12 @@ class TrainConfig:
     aug_blur: float = 0.0
     aug_noise: float = 0.0
     aug_jpeg: float = 0.0
-    # real pairs in the mix (issue 28): a second benchmark's train split as this share of each epoch's pairs
-    # (its pairs repeat as needed; validation stays on the main benchmark)
-    mix_bench: str | None = None
+    # other benchmarks in the mix (real pairs, issue 28; new rooms, issue 26): the mix_splits of one
+    # benchmark or a list of them, pooled, as this share of each epoch's pairs (they repeat as needed;
+    # validation stays on the main benchmark)
+    mix_bench: str | tuple[str, ...] | None = None
     mix_share: float = 0.0
+    mix_splits: tuple[str, ...] = ("train",)  # the splits of each mix_bench pooled (all three for new rooms)
     context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
     encoder_lr_scale: float = 1.0  # stage 1: lr multiplier of a pretrained image encoder (image.encoder)
     # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
@@ -235,6 +237,13 @@ class TrainConfig:
     # gradient accumulation: an optimizer step averages the gradients of this many pairs per rank (the
     # effective batch is accumulate x ranks); an epoch keeps its pairs, so it has 1 / accumulate the steps
     accumulate: int = 1
+
+    @property
+    def mix_benches(self) -> tuple[str, ...]:
+        """The benchmarks of ``mix_bench`` as a tuple (empty when none)."""
+        if self.mix_bench is None:
+            return ()
+        return (self.mix_bench,) if isinstance(self.mix_bench, str) else tuple(self.mix_bench)
 
     def __post_init__(self) -> None:
         if self.schedule not in ("exponential", "cosine"):
@@ -246,6 +255,11 @@ class TrainConfig:
             raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
         if self.accumulate < 1:
             raise GripInputError("config", "train.accumulate must be >= 1", field="accumulate")
+        if self.mix_bench is not None and not self.mix_bench:
+            raise GripInputError("config", "train.mix_bench names no benchmark", field="mix_bench")
+        if not self.mix_splits or not set(self.mix_splits) <= {"train", "val", "test"}:
+            raise GripInputError("config", "train.mix_splits lists some of 'train', 'val', 'test'",
+                                 field="mix_splits")  # fmt: skip
         if not 0.0 <= self.mix_share < 1.0 or (self.mix_share > 0) != (self.mix_bench is not None):
             raise GripInputError("config", "train.mix_share needs train.mix_bench and lies in [0, 1)",
                                  field="mix_share")  # fmt: skip

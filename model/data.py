@@ -249,22 +249,34 @@ def load_pair_arrays(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pair.read_image(), pair.read_depth(max_depth=MAX_DEPTH), pair.read_cloud()
 
 
+def spread_indices(n: int, m: int) -> list[int]:
+    """m indices into n items: each item once, repeated in turn, when m >= n; else m spread evenly over
+    all n (so a share smaller than the pool still draws from every benchmark and split of it)."""
+    if m >= n:
+        return [j % n for j in range(m)]
+    return [(j * n) // m for j in range(m)]
+
+
 class PairDataset:
     """Indexable dataset over a benchmark split (usable as a torch map-style Dataset). For training on the
-    train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench``'s train split are appended
-    (repeated as needed) so that they make a share s of the whole: e.g. real pairs among synthetic ones."""
+    train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench`` (one benchmark or
+    several, their ``train.mix_splits`` pooled in the order named) are appended (repeated as needed) so that
+    they make a share s of the whole: e.g. real pairs among synthetic ones, or new rooms."""
 
     def __init__(self, bench: str | Path, split: str, cfg: ModelConfig, *, train: bool, seed: int = 0):
         self.pairs = load_pairs(bench, split)
         self.mixed = 0  # pairs of train.mix_bench appended (training on the train split only)
         tc = cfg.train
         if train and split == "train" and tc.mix_share > 0:
-            extra = load_pairs(tc.mix_bench, "train")
-            if not extra:
-                raise GripInputError(str(tc.mix_bench), "train.mix_bench has no train pairs",
-                                     field="mix_bench")  # fmt: skip
+            extra = []
+            for mix in tc.mix_benches:
+                mix_pairs = [p for split in tc.mix_splits for p in load_pairs(mix, split)]
+                if not mix_pairs:
+                    raise GripInputError(mix, f"train.mix_bench has no pairs in {list(tc.mix_splits)}",
+                                         field="mix_bench")  # fmt: skip
+                extra += mix_pairs
             self.mixed = round(len(self.pairs) * tc.mix_share / (1.0 - tc.mix_share))
-            self.pairs = self.pairs + [extra[j % len(extra)] for j in range(self.mixed)]
+            self.pairs = self.pairs + [extra[j] for j in spread_indices(len(extra), self.mixed)]
         self.bench = Path(bench)
         self.cfg = cfg
         self.train = train

@@ -398,3 +398,21 @@ def test_mix_appends_the_second_benchmarks_pairs_at_its_share(cfg, tmp_path):
     assert len(PairDataset(main, "train", mixed_cfg, train=False)) == 3  # evaluation: the split as it is
     with pytest.raises(GripInputError, match="mix_share"):
         dataclasses.replace(cfg.train, mix_share=0.2)  # no mix_bench
+    # several benchmarks, all their splits pooled (new rooms): a share below the pool draws from each of them
+    rooms = write_toy_bench(tmp_path / "rooms", {"train": 2, "val": 2, "test": 2}, 128, 160)
+    pooled = {"mix_bench": (str(real), str(rooms)), "mix_splits": ("train", "val", "test"), "mix_share": 0.7}
+    pooled_cfg = cfg.replace(train=dataclasses.replace(cfg.train, **pooled))
+    ds = PairDataset(main, "train", pooled_cfg, train=True)
+    assert ds.mixed == 7 and len(set(ds.pairs[3:])) == 7  # 7 of the pool's 3 + 6 pairs, none twice
+    assert {p.image.parent.parent.name for p in ds.pairs[3:]} == {"real", "rooms"}
+    for bad in ({"mix_splits": ("train", "dev")}, {"mix_splits": ()}, {"mix_bench": ()}):
+        with pytest.raises(GripInputError, match="mix_"):
+            dataclasses.replace(pooled_cfg.train, **bad)
+
+
+def test_spread_indices_cover_the_pool_once_before_repeating():
+    from model.data import spread_indices
+
+    assert spread_indices(4, 6) == [0, 1, 2, 3, 0, 1]
+    assert spread_indices(10, 4) == [0, 2, 5, 7]
+    assert sorted(set(spread_indices(9, 9))) == list(range(9))

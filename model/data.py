@@ -249,6 +249,13 @@ def load_pair_arrays(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pair.read_image(), pair.read_depth(max_depth=MAX_DEPTH), pair.read_cloud()
 
 
+def mix_pool(bench: str | Path, splits: tuple[str, ...]) -> list[Pair]:
+    """The pairs of ``splits`` of ``bench`` in the scenes its train split has: a scene without training pairs
+    is a test room (for ``grip data synth``, one drawn from the test textures), which no split brings in."""
+    train_scenes = {p.scene for p in load_pairs(bench, "train")}
+    return [p for split in splits for p in load_pairs(bench, split) if p.scene in train_scenes]
+
+
 def spread_indices(n: int, m: int) -> list[int]:
     """m indices into n items: each item once, repeated in turn, when m >= n; else m spread evenly over
     all n (so a share smaller than the pool still draws from every benchmark and split of it)."""
@@ -259,9 +266,10 @@ def spread_indices(n: int, m: int) -> list[int]:
 
 class PairDataset:
     """Indexable dataset over a benchmark split (usable as a torch map-style Dataset). For training on the
-    train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench`` (one benchmark or
-    several, their ``train.mix_splits`` pooled in the order named) are appended (repeated as needed) so that
-    they make a share s of the whole: e.g. real pairs among synthetic ones, or new rooms."""
+    train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench`` (one benchmark or several:
+    the ``train.mix_splits`` of their training rooms, :func:`mix_pool`, pooled in the order named) are
+    appended (repeated as needed) so that they make a share s of the whole: e.g. real pairs among
+    synthetic ones, or new rooms."""
 
     def __init__(self, bench: str | Path, split: str, cfg: ModelConfig, *, train: bool, seed: int = 0):
         self.pairs = load_pairs(bench, split)
@@ -270,7 +278,7 @@ class PairDataset:
         if train and split == "train" and tc.mix_share > 0:
             extra = []
             for mix in tc.mix_benches:
-                mix_pairs = [p for split in tc.mix_splits for p in load_pairs(mix, split)]
+                mix_pairs = mix_pool(mix, tc.mix_splits)
                 if not mix_pairs:
                     raise GripInputError(mix, f"train.mix_bench has no pairs in {list(tc.mix_splits)}",
                                          field="mix_bench")  # fmt: skip

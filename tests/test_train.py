@@ -398,13 +398,19 @@ def test_mix_appends_the_second_benchmarks_pairs_at_its_share(cfg, tmp_path):
     assert len(PairDataset(main, "train", mixed_cfg, train=False)) == 3  # evaluation: the split as it is
     with pytest.raises(GripInputError, match="mix_share"):
         dataclasses.replace(cfg.train, mix_share=0.2)  # no mix_bench
-    # several benchmarks, all their splits pooled (new rooms): a share below the pool draws from each of them
-    rooms = write_toy_bench(tmp_path / "rooms", {"train": 2, "val": 2, "test": 2}, 128, 160)
-    pooled = {"mix_bench": (str(real), str(rooms)), "mix_splits": ("train", "val", "test"), "mix_share": 0.7}
+    # several benchmarks, all their splits pooled (new rooms), but only in the rooms each trains on: toy-b has
+    # no training pairs in "rooms" (a test room), so none of its pairs enters; a share below the pool (3 of
+    # 2 + 3) draws from both benchmarks, none twice
+    rooms = write_toy_bench(tmp_path / "rooms", {"train": 1, "val": 2, "test": 2}, 128, 160)
+    pooled = {"mix_bench": (str(real), str(rooms)), "mix_splits": ("train", "val", "test"), "mix_share": 0.5}
     pooled_cfg = cfg.replace(train=dataclasses.replace(cfg.train, **pooled))
     ds = PairDataset(main, "train", pooled_cfg, train=True)
-    assert ds.mixed == 7 and len(set(ds.pairs[3:])) == 7  # 7 of the pool's 3 + 6 pairs, none twice
+    assert ds.mixed == 3 and len(set(ds.pairs[3:])) == 3
     assert {p.image.parent.parent.name for p in ds.pairs[3:]} == {"real", "rooms"}
+    from model.data import mix_pool
+
+    assert [(p.scene, p.image.name[:4]) for p in mix_pool(rooms, ("train", "val", "test"))] == [
+        ("toy-a", "trai"), ("toy-a", "val-"), ("toy-a", "test")]  # fmt: skip
     for bad in ({"mix_splits": ("train", "dev")}, {"mix_splits": ()}, {"mix_bench": ()}):
         with pytest.raises(GripInputError, match="mix_"):
             dataclasses.replace(pooled_cfg.train, **bad)

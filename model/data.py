@@ -256,7 +256,7 @@ def mix_pool(bench: str | Path, splits: tuple[str, ...]) -> list[Pair]:
     return [p for split in splits for p in load_pairs(bench, split) if p.scene in train_scenes]
 
 
-def spread_indices(n: int, m: int) -> list[int]:
+def pool_indices(n: int, m: int) -> list[int]:
     """m indices into n items: each item once, repeated in turn, when m >= n; else m spread evenly over
     all n (so a share smaller than the pool still draws from every benchmark and split of it)."""
     if m >= n:
@@ -284,7 +284,7 @@ class PairDataset:
                                          field="mix_bench")  # fmt: skip
                 extra += mix_pairs
             self.mixed = round(len(self.pairs) * tc.mix_share / (1.0 - tc.mix_share))
-            self.pairs = self.pairs + [extra[j] for j in spread_indices(len(extra), self.mixed)]
+            self.pairs = self.pairs + [extra[j] for j in pool_indices(len(extra), self.mixed)]
         self.bench = Path(bench)
         self.cfg = cfg
         self.train = train

@@ -416,9 +416,9 @@ def test_mix_appends_the_second_benchmarks_pairs_at_its_share(cfg, tmp_path):
             dataclasses.replace(pooled_cfg.train, **bad)
 
 
-def test_spread_indices_cover_the_pool_once_before_repeating():
-    from model.data import spread_indices
+def test_pool_indices_cover_the_pool_once_before_repeating():
+    from model.data import pool_indices
 
-    assert spread_indices(4, 6) == [0, 1, 2, 3, 0, 1]
-    assert spread_indices(10, 4) == [0, 2, 5, 7]
-    assert sorted(set(spread_indices(9, 9))) == list(range(9))
+    assert pool_indices(4, 6) == [0, 1, 2, 3, 0, 1]
+    assert pool_indices(10, 4) == [0, 2, 5, 7]
+    assert sorted(set(pool_indices(9, 9))) == list(range(9))

@@ -5,8 +5,10 @@ PnP-RANSAC, as ``grip eval``) and scored with ``grip.metrics`` (IR, FMR, RR at 1
     python benchmarks/matching_sweep.py CKPT --bench data/synth-s2 --split val --pairs 24 \\
         --grid coarse_k=1,3 fine_min_similarity=0.3,0.5,0.7 max_correspondences=256,1024,2048
 
-Select on val, then run the chosen setting once on test (a grid of single values) and publish it with
-``python -m tools.publish ... --matching KEY=VALUE``. ``--json`` writes every row.
+``--shard I/N`` keeps the pairs grip eval's ``--shard`` keeps (e.g. val 4/20, to tune apart from the 303 val
+pairs of shards 1-3 that docs/stage1.md compares checkpoints on). Select on val, then run the chosen setting
+once on test (a grid of single values) and publish it with ``python -m tools.publish ... --matching
+KEY=VALUE``. ``--json`` writes every row.
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bench", required=True)
     p.add_argument("--split", default="val")
     p.add_argument("--pairs", type=int, default=24, help="pairs spread over the split (0: all)")
+    p.add_argument("--shard", default=None, metavar="I/N",
+                   help="only the pairs i %% N == I, as grip eval (then --pairs spreads over those), e.g. to "
+                        "tune on val pairs apart from the ones a comparison reports")  # fmt: skip
     p.add_argument("--grid", nargs="+", default=[], metavar="NAME=V1,V2")
     p.add_argument("--json", help="write every row here")
     args = p.parse_args(argv)
@@ -68,13 +73,15 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from grip import metrics
+    from grip.runtime.evaluation import pair_indices
     from model.data import PairDataset
     from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result
     from model.train import spread_indices
 
     net, cfg, card = load_checkpoint(args.checkpoint)
     ds = PairDataset(args.bench, args.split, cfg, train=False)
-    index = range(len(ds)) if args.pairs <= 0 else spread_indices(len(ds), args.pairs)
+    shard = pair_indices(len(ds), args.shard)
+    index = shard if args.pairs <= 0 else [shard[int(k)] for k in spread_indices(len(shard), args.pairs)]
     settings = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] or [{}]
     results: list[list[metrics.PairResult]] = [[] for _ in settings]
     for i in tqdm(list(index), desc="pairs", unit="pair"):
@@ -90,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
                      "pairs": len(res)})  # fmt: skip
     default = {k: getattr(cfg.pnp, k[4:]) if k in PNP_FIELDS else getattr(cfg.matching, k) for k in grid}
     print(
-        f"{args.checkpoint} (step {card.get('step')}), {args.split}, {len(index)} pairs; * = the checkpoint's"
+        f"{args.checkpoint} (step {card.get('step')}), {args.split}{' ' + args.shard if args.shard else ''}, "
+        f"{len(index)} pairs; * = the checkpoint's"
     )
     print("  ".join([f"{k:>20}" for k in grid] + [f"{k:>6}" for k in ("IR %", "FMR %", "RR %")]))
     for row in sorted(rows, key=lambda r: (-r["RR"], -r["IR"])):
@@ -101,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"checkpoint": str(args.checkpoint), "split": args.split,
-                                               "rows": rows}, indent=1))  # fmt: skip
+                                               "shard": args.shard, "rows": rows}, indent=1))  # fmt: skip
     return 0
 
 

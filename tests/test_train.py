@@ -121,6 +121,16 @@ def test_train_resume_eval_commands(bench, tmp_path):
     )
     bad = subprocess.run([*sweep, "--grid", "coarse_kk=1"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode != 0 and "coarse_kk" in bad.stderr
+    # --shard picks the pairs grip eval --shard picks
+    shard_json = tmp_path / "eval-shard.json"
+    assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--split", "test", "--shard", "1/2",
+                 "--json", str(shard_json)]) == 0  # fmt: skip
+    done = subprocess.run([*sweep, "--shard", "1/2", "--json", str(tmp_path / "sweep3.json")],
+                          capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    (row,) = json.loads((tmp_path / "sweep3.json").read_text())["rows"]
+    one = json.loads(shard_json.read_text())
+    assert row["pairs"] == len(one["pairs"]) == 1 and row["IR"] == pytest.approx(one["mean"]["IR"])
     # two shards merged give the same table as one run
     from model.commands_eval import merge
 

@@ -165,10 +165,13 @@ def test_train_resume_eval_commands(bench, tmp_path):
 
     assert model_info(card, weights, "config-name")["name"] == "tiny"  # a bundle names the published model
     assert card["data"] == "toy bench" and card["evaluations"]["toy_test"]["mean"] == merged["mean"]
-    tuned = publish(run, tmp_path / "pub" / "tuned", matching={"coarse_k": 1, "fine_min_similarity": 0.3})
+    settings = {"coarse_k": 1, "fine_min_similarity": 0.3, "pnp.reprojection_error": 11.0}
+    tuned = publish(run, tmp_path / "pub" / "tuned", matching=settings)
     _, tuned_cfg, tuned_card = load_checkpoint(tuned)
     assert (tuned_cfg.matching.coarse_k, tuned_cfg.matching.fine_min_similarity) == (1, 0.3)
+    assert tuned_cfg.pnp.reprojection_error == 11.0 and tuned_cfg.pnp.coarse_prior == cfg.pnp.coarse_prior
     assert tuned_card["matching_changed"]["coarse_k"] == [cfg.matching.coarse_k, 1]
+    assert tuned_card["matching_changed"]["pnp.reprojection_error"] == [cfg.pnp.reprojection_error, 11.0]
     # a run initialised from the published card: its lineage names the parent, the parent's lineage first
     child = publish(run, tmp_path / "pub" / "child", parent=tmp_path / "pub" / "tiny.json")
     grandchild = publish(run, tmp_path / "pub" / "grandchild", parent=child.with_suffix(".json"))
@@ -177,6 +180,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert lineage[0]["data"] == "toy bench" and "commit" in lineage[0]
     with pytest.raises(GripInputError):
         publish(run, tmp_path / "pub" / "bad", matching={"coarse_kk": 1})
+    with pytest.raises(GripInputError):
+        publish(run, tmp_path / "pub" / "bad", matching={"pnp.reprojection_errr": 1})
     assert not (tmp_path / "pub" / "bad.safetensors").exists()
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
     sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))

@@ -7,11 +7,11 @@ writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resol
 epoch, val metrics, dtype, sha256 of the weights, the pretrained encoder's source and licence when the config
 starts from one, and what it was trained on / with, plus the mean and
 per-scene numbers of the given ``grip eval`` JSONs). ``--matching`` replaces matching settings of the
-card's config (values chosen on val, e.g. by benchmarks/matching_sweep.py; listed under
-``matching_changed``). ``--parent`` names the published checkpoint the run started from (``--init``): the
-card's ``lineage`` is the parent's lineage plus the parent itself (name, step, the commit that last held its
-file, so that it can leave weights/ and stay findable). ``model.inference.load_checkpoint`` reads it back
-(float16 weights are cast to float32).
+card's config, and pose settings as ``pnp.NAME`` (values chosen on val, e.g. by benchmarks/matching_sweep.py,
+which sweeps the same keys; listed under ``matching_changed``). ``--parent`` names the published checkpoint
+the run started from (``--init``): the card's ``lineage`` is the parent's lineage plus the parent itself
+(name, step, the commit that last held its file, so that it can leave weights/ and stay findable).
+``model.inference.load_checkpoint`` reads it back (float16 weights are cast to float32).
 """
 
 from __future__ import annotations
@@ -48,6 +48,20 @@ def lineage(parent: str | Path) -> list[dict[str, object]]:
     return [*card.get("lineage", []), lineage_entry(parent)]
 
 
+def _split(key: str) -> tuple[str, str]:
+    """A --matching key's (config section, field): "pnp.NAME" is a pose setting, any other a matching one."""
+    return ("pnp", key[4:]) if key.startswith("pnp.") else ("matching", key)
+
+
+def with_settings(config: dict, settings: dict[str, float]) -> dict:
+    """``config`` (a card's resolved config) with these matching and "pnp.NAME" settings replaced."""
+    out = {**config, "matching": dict(config["matching"]), "pnp": dict(config.get("pnp", {}))}
+    for key, value in settings.items():
+        section, name = _split(key)
+        out[section][name] = value
+    return out
+
+
 def publish(
     src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None,
     data: str | None = None, command: str | None = None, evals: dict[str, Path] | None = None,
@@ -62,7 +76,7 @@ def publish(
     if matching:  # checked before anything is written
         from model.config import config_from_dict
 
-        config = {**card["config"], "matching": {**card["config"]["matching"], **matching}}
+        config = with_settings(card["config"], matching)
         config_from_dict(config, "--matching")  # unknown keys / bad values are an error here
     tensors = {k: v for k, v in load_file(str(weights)).items() if k.startswith("model.")}
     if half:
@@ -77,7 +91,8 @@ def publish(
     keep.update(name=out.name, dtype="float16" if half else "float32", sha256=digest, source=str(src))
     if matching:
         keep["config"] = config
-        keep["matching_changed"] = {k: [card["config"]["matching"].get(k), v] for k, v in matching.items()}
+        old = {k: card["config"].get(_split(k)[0], {}).get(_split(k)[1]) for k in matching}
+        keep["matching_changed"] = {k: [old[k], v] for k, v in matching.items()}
     if keep.get("config", {}).get("image", {}).get("pretrained"):
         from model.efficientnet import SOURCE
 
@@ -117,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval", action="append", default=[], metavar="NAME=EVAL.json",
                         help="attach a grip eval JSON's numbers under NAME (repeatable)")  # fmt: skip
     parser.add_argument("--matching", action="append", default=[], metavar="KEY=VALUE",
-                        help="replace a matching setting of the card's config (repeatable)")  # fmt: skip
+                        help="replace a matching setting (or pnp.NAME, a pose setting) of the card's config "
+                             "(repeatable)")  # fmt: skip
     parser.add_argument("--parent", default=None, metavar="CARD.json",
                         help="the published card the run was initialised from: its lineage")  # fmt: skip
     args = parser.parse_args(argv)

@@ -6,6 +6,7 @@
 #   grip data synth --out data/synth-c1c-raw --scenes 64 --sequences 3 --frames 200 --size 320x240 --seed 2 --workers 2
 #   grip data prepare --format 7scenes --root data/synth-c1c-raw --out data/synth-c1c --workers 2
 # (synth-c1b: the commands in cpu-e16-c1-acc16-c1b.yaml). The chain's continuation from stage1-cpu-e16-c1-c10:
+#   (c10: git show 5ef232b:weights/stage1-cpu-e16-c1-c10.safetensors)
 #   OMP_NUM_THREADS=1 torchrun --standalone --nproc_per_node 2 -m grip.cli train --config configs/cpu-e16-c1-acc8-rooms.yaml \
 #       --epochs 22 --bench data/synth-c1 --stage 1 --out RUN --init weights/stage1-cpu-e16-c1-c10.safetensors --seed 6 \
 #       --threads 1 --max-hours 1.4

@@ -23,6 +23,9 @@ pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("one_torch_thread")]
 
 
 def test_configs_load_and_roundtrip():
+    for path in sorted((ROOT / "configs").glob("*.yaml")):  # every experiment's YAML, its base chain included
+        c = load_config(path)
+        assert config_from_dict(config_to_dict(c)) == c, path.name
     for name in ("tiny", "cpu-small", "paper"):
         c = load_config(ROOT / "configs" / f"{name}.yaml")
         assert c.name == name

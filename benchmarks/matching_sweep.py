@@ -5,6 +5,9 @@ PnP-RANSAC, as ``grip eval``) and scored with ``grip.metrics`` (IR, FMR, RR at 1
     python benchmarks/matching_sweep.py CKPT --bench data/synth-s2 --split val --pairs 24 \\
         --grid coarse_k=1,3 fine_min_similarity=0.3,0.5,0.7 max_correspondences=256,1024,2048
 
+``guided`` takes stage 1's guided passes in their text form (grip.runtime.matching.parse_guided), e.g.
+``--grid guided=off,none:32,64:32/32:16``.
+
 ``--shard I/N`` keeps the pairs grip eval's ``--shard`` keeps (e.g. val 4/20, to tune apart from the 303 val
 pairs of shards 1-3 that docs/stage1.md compares checkpoints on). Select on val, then run the chosen setting
 once on test (a grid of single values) and publish it with ``python -m tools.publish ... --matching
@@ -28,15 +31,24 @@ FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
 PNP_FIELDS = {"pnp.coarse_prior": "bool", "pnp.reprojection_error": "float", "pnp.max_iterations": "int"}
 
 
-def parse_grid(items: list[str]) -> dict[str, list[float | int]]:
+def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
     """["coarse_k=1,3", ...] -> {"coarse_k": [1, 3], ...}; names must be MatchingConfig fields or
     PNP_FIELDS."""
-    grid: dict[str, list[float | int]] = {}
+    grid: dict[str, list[float | int | str]] = {}
     names = {**FIELDS, **PNP_FIELDS}
     for item in items:
         name, sep, values = item.partition("=")
         if not sep or name not in names or not values:
             raise SystemExit(f"--grid {item!r}: expected NAME=V1,V2,... with NAME one of {sorted(names)}")
+        if name == "guided":  # pass sequences in their text form, checked by the parser
+            from grip.errors import GripInputError
+            from grip.runtime.matching import format_guided, parse_guided
+
+            try:
+                grid[name] = [format_guided(parse_guided(v, f"--grid {item}")) for v in values.split(",")]
+            except GripInputError as exc:
+                raise SystemExit(str(exc)) from None
+            continue
         cast = int if names[name] in (int, "int", "bool") else float
         try:
             grid[name] = [cast(v) for v in values.split(",")]
@@ -96,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
         rows.append({**setting, "IR": 100 * ir.mean(), "FMR": 100 * (ir >= 0.1).mean(), "RR": 100 * rr.mean(),
                      "pairs": len(res)})  # fmt: skip
     default = {k: getattr(cfg.pnp, k[4:]) if k in PNP_FIELDS else getattr(cfg.matching, k) for k in grid}
+    if "guided" in default:
+        from grip.runtime.matching import format_guided
+
+        default["guided"] = format_guided(default["guided"])
     print(
         f"{args.checkpoint} (step {card.get('step')}), {args.split}{' ' + args.shard if args.shard else ''}, "
         f"{len(index)} pairs; * = the checkpoint's"

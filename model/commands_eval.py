@@ -31,6 +31,7 @@ from grip.runtime.evaluation import (
     t0_entries_from_pairs,
     t0_pair,
 )
+from grip.runtime.matching import format_guided, parse_guided
 from grip.runtime.pipeline import check_hypotheses
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
@@ -57,6 +58,10 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     window = parse_prior_window(args.prior_window)
     if window is not None:
         cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, **window))
+    if args.guided is not None:
+        cfg = cfg.replace(
+            matching=dataclasses.replace(cfg.matching, guided=parse_guided(args.guided, "--guided"))
+        )
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -103,6 +108,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
+        "guided": format_guided(cfg.matching.guided),
         "step": card.get("step"), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

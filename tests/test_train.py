@@ -119,8 +119,21 @@ def test_train_resume_eval_commands(bench, tmp_path):
     assert rows[0]["IR"] == pytest.approx(res["mean"]["IR"]) and rows[0]["RR"] == pytest.approx(
         res["mean"]["RR"]
     )
+    # guided passes sweep in their text form, scored as grip eval --guided scores them
+    guided_json = tmp_path / "eval-guided.json"
+    assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--split", "test", "--guided",
+                 "none:32", "--json", str(guided_json)]) == 0  # fmt: skip
+    done = subprocess.run([*sweep, "--grid", "guided=off,none:32", "--json", str(tmp_path / "sweep4.json")],
+                          capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "sweep4.json").read_text())["rows"]
+    assert [r["guided"] for r in rows] == ["off", "none:32"]
+    assert rows[0]["IR"] == pytest.approx(res["mean"]["IR"])
+    assert rows[1]["IR"] == pytest.approx(json.loads(guided_json.read_text())["mean"]["IR"])
     bad = subprocess.run([*sweep, "--grid", "coarse_kk=1"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode != 0 and "coarse_kk" in bad.stderr
+    bad = subprocess.run([*sweep, "--grid", "guided=0:4"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and "guided" in bad.stderr and "Traceback" not in bad.stderr
     # --shard picks the pairs grip eval --shard picks
     shard_json = tmp_path / "eval-shard.json"
     assert main(["eval", "--checkpoint", str(run), "--bench", str(bench), "--split", "test", "--shard", "1/2",
@@ -165,10 +178,12 @@ def test_train_resume_eval_commands(bench, tmp_path):
 
     assert model_info(card, weights, "config-name")["name"] == "tiny"  # a bundle names the published model
     assert card["data"] == "toy bench" and card["evaluations"]["toy_test"]["mean"] == merged["mean"]
-    settings = {"coarse_k": 1, "fine_min_similarity": 0.3, "pnp.reprojection_error": 11.0}
+    settings = {"coarse_k": 1, "fine_min_similarity": 0.3, "pnp.reprojection_error": 11.0,
+                "guided": [[None, 32.0], [32.0, 16.0]]}  # fmt: skip
     tuned = publish(run, tmp_path / "pub" / "tuned", matching=settings)
     _, tuned_cfg, tuned_card = load_checkpoint(tuned)
     assert (tuned_cfg.matching.coarse_k, tuned_cfg.matching.fine_min_similarity) == (1, 0.3)
+    assert tuned_cfg.matching.guided == ((None, 32.0), (32.0, 16.0))
     assert tuned_cfg.pnp.reprojection_error == 11.0 and tuned_cfg.pnp.coarse_prior == cfg.pnp.coarse_prior
     assert tuned_card["matching_changed"]["coarse_k"] == [cfg.matching.coarse_k, 1]
     assert tuned_card["matching_changed"]["pnp.reprojection_error"] == [cfg.pnp.reprojection_error, 11.0]
@@ -182,6 +197,8 @@ def test_train_resume_eval_commands(bench, tmp_path):
         publish(run, tmp_path / "pub" / "bad", matching={"coarse_kk": 1})
     with pytest.raises(GripInputError):
         publish(run, tmp_path / "pub" / "bad", matching={"pnp.reprojection_errr": 1})
+    with pytest.raises(GripInputError):
+        publish(run, tmp_path / "pub" / "bad", matching={"guided": [[0, 4]]})
     assert not (tmp_path / "pub" / "bad.safetensors").exists()
     rgb, depth, cloud, K, T = toy_pair(128, 160, seed=9)
     sample = prepare_sample(rgb, depth, cloud, K, T, cfg, train=False, rng=np.random.default_rng(0))

@@ -7,8 +7,9 @@ writes ``OUT_PREFIX.safetensors`` and ``OUT_PREFIX.json`` (the model card: resol
 epoch, val metrics, dtype, sha256 of the weights, the pretrained encoder's source and licence when the config
 starts from one, and what it was trained on / with, plus the mean and
 per-scene numbers of the given ``grip eval`` JSONs). ``--matching`` replaces matching settings of the
-card's config, and pose settings as ``pnp.NAME`` (values chosen on val, e.g. by benchmarks/matching_sweep.py,
-which sweeps the same keys; listed under ``matching_changed``). ``--parent`` names the published checkpoint
+card's config (``guided=C:F/C:F`` for stage 1's guided passes), and pose settings as ``pnp.NAME`` (values
+chosen on val, e.g. by benchmarks/matching_sweep.py, which sweeps the same keys; listed under
+``matching_changed``). ``--parent`` names the published checkpoint
 the run started from (``--init``): the card's ``lineage`` is the parent's lineage plus the parent itself
 (name, step, the commit that last held its file, so that it can leave weights/ and stay findable).
 ``model.inference.load_checkpoint`` reads it back (float16 weights are cast to float32).
@@ -53,7 +54,7 @@ def _split(key: str) -> tuple[str, str]:
     return ("pnp", key[4:]) if key.startswith("pnp.") else ("matching", key)
 
 
-def with_settings(config: dict, settings: dict[str, float]) -> dict:
+def with_settings(config: dict, settings: dict[str, object]) -> dict:
     """``config`` (a card's resolved config) with these matching and "pnp.NAME" settings replaced."""
     out = {**config, "matching": dict(config["matching"]), "pnp": dict(config.get("pnp", {}))}
     for key, value in settings.items():
@@ -65,7 +66,7 @@ def with_settings(config: dict, settings: dict[str, float]) -> dict:
 def publish(
     src: str | Path, out_prefix: str | Path, *, half: bool = True, note: str | None = None,
     data: str | None = None, command: str | None = None, evals: dict[str, Path] | None = None,
-    matching: dict[str, float] | None = None, parent: str | Path | None = None,
+    matching: dict[str, object] | None = None, parent: str | Path | None = None,
 ) -> Path:  # fmt: skip
     from safetensors.torch import load_file, save_file
 
@@ -145,14 +146,23 @@ def main(argv: list[str] | None = None) -> int:
         if not sep or not Path(eval_path).is_file():
             parser.error(f"--eval {item!r}: expected NAME=EXISTING_FILE.json")
         evals[name] = Path(eval_path)
-    matching = {}
+    from grip.errors import GripInputError
+
+    matching: dict[str, object] = {}
     for item in args.matching:
         name, _, value = item.partition("=")
+        if name == "guided":  # stage 1's guided passes in their text form, e.g. guided=none:32/32:16
+            from grip.runtime.matching import parse_guided
+
+            try:
+                matching[name] = [list(radii) for radii in parse_guided(value, f"--matching {item}")]
+            except GripInputError as exc:
+                parser.error(str(exc))
+            continue
         number = _number(value)
         if not name or number is None:
-            parser.error(f"--matching {item!r}: expected KEY=NUMBER")
+            parser.error(f"--matching {item!r}: expected KEY=NUMBER (guided=C:F/C:F)")
         matching[name] = number
-    from grip.errors import GripInputError
 
     try:
         path = publish(args.src, args.out_prefix, half=args.half, note=args.note, data=args.data,

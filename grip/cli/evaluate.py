@@ -44,6 +44,7 @@ from grip.runtime.evaluation import (
     select_pairs,
     t0_pair,
 )
+from grip.runtime.matching import format_guided, parse_guided
 from grip.runtime.pipeline import check_hypotheses
 
 
@@ -82,6 +83,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stage 2: match only near T0's projections: patch / node pairs within C px and "
                              "pixel / point pairs within F px (pixels at the pose's reference width; "
                              "'none': that level unwindowed; default: matching.prior_radius_*)")  # fmt: skip
+    parser.add_argument("--guided", default=None, metavar="C:F/C:F",
+                        help="stage 1's guided passes: match again near where its pose projects the cloud, "
+                             "patch / node pairs within C px and pixel / point pairs within F px, once per "
+                             "pass ('none': that level unwindowed; 'off': no pass; default: "
+                             "matching.guided)")  # fmt: skip
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
@@ -158,6 +164,8 @@ def run_bundle(args: argparse.Namespace) -> int:
     window = parse_prior_window(args.prior_window)
     if window is not None:
         registrar.replace_matching_settings(**window)
+    if args.guided is not None:
+        registrar.replace_matching_settings(guided=parse_guided(args.guided, "--guided"))
     spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:
@@ -196,6 +204,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
         "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
         "prior_window": prior_window_config(spec.matching) if stage == 2 else None,
+        "guided": format_guided(spec.matching.guided),
         "seconds": round(time.time() - t0, 2), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

@@ -11,14 +11,62 @@ Coarse matching is a mutual top-k on feature distance over valid patches x valid
 matched (patch, node) pair is refined by a mutual top-k between the patch's fine pixels and the
 node's point patch (each fine point belongs to its nearest node, at most 128 per node, nodes with
 <= 5 points dropped). The best ``max_correspondences`` by fine similarity are kept for PnP.
+
+``guided`` (ours) lists stage 1's guided passes: after its PnP the same features are matched again, only near
+where the pose projects the nodes and points (the T0 window of stage 2), once per (C, F) pair of radii
+(grip.runtime.pipeline.guided_passes). Text form (``grip eval --guided``, ``tools.publish --matching``):
+``"C:F/C:F"``, ``none`` for an unwindowed level, ``off`` for no pass (:func:`parse_guided`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from grip.errors import GripInputError
+
+Radii = tuple[float | None, float | None]
+
+
+def parse_guided(value: Any, source: str = "matching.guided") -> tuple[Radii, ...]:
+    """Guided passes from their text form ``"C:F/C:F"`` (``none``: that level unwindowed; ``""`` / ``off``: no
+    pass) or a sequence of (C, F) pairs (JSON / YAML lists) -> ((C, F), ...) with radii > 0 or None (pixels
+    at the pose's reference width); GripInputError naming ``source`` otherwise."""
+    if isinstance(value, str):
+        text = value.strip().lower()
+        passes: Sequence[Any] = [] if text in ("", "off") else [p.split(":") for p in text.split("/")]
+    elif isinstance(value, Sequence):
+        passes = value
+    else:
+        raise GripInputError(source, f"expected 'C:F/C:F' or a list of [C, F] pairs, got {value!r}",
+                             field="guided")  # fmt: skip
+    out = []
+    for radii in passes:
+        try:
+            if isinstance(radii, str) or len(radii) != 2:
+                raise ValueError
+            pair = tuple(None if r is None or str(r).strip().lower() == "none" else float(r) for r in radii)
+        except (TypeError, ValueError):
+            raise GripInputError(source, f"each pass needs two radii C, F (pixels or none), got {radii!r}",
+                                 field="guided") from None  # fmt: skip
+        if any(r is not None and not 0 < r < float("inf") for r in pair) or pair == (None, None):
+            raise GripInputError(source, f"radii must be > 0 and finite, at least one of the two set, got "
+                                 f"{radii!r}", field="guided")  # fmt: skip
+        out.append(pair)
+    return tuple(out)
+
+
+def format_guided(passes: Sequence[Radii]) -> str:
+    """The text form of guided passes (the inverse of :func:`parse_guided`)."""
+
+    def one(r: float | None) -> str:
+        return "none" if r is None else f"{r:g}"
+
+    return "/".join(f"{one(c)}:{one(f)}" for c, f in passes) or "off"
 
 
 @dataclass(frozen=True)
@@ -37,6 +85,11 @@ class MatchingConfig:
     # width (pnp.reference_width), None: no window (the paper's global matching)
     prior_radius_c: float | None = None
     prior_radius_f: float | None = None
+    # stage 1's guided passes (ours, see the module doc): ((C, F), ...) radii as prior_radius_*; () = none
+    guided: tuple[Radii, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "guided", parse_guided(self.guided))
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ Pixel thresholds are original-image pixels, or pixels at ``pose.reference_width`
 the default) stage 2's result keeps T0 unless the refined pose has more inliers on stage 2's
 correspondences (:func:`keep_initial_pose`). With ``hypotheses`` k > 1 stage 2 runs at up to k distinct
 stage-1 poses (:func:`stage1_hypotheses`, grip.pnp.pose_hypotheses) and the result with the most inliers is
-reported (:func:`refine_hypotheses`).
+reported (:func:`refine_hypotheses`). With ``matching.guided`` (ours) stage 1 matches again near where its
+pose projects the cloud, once per pass, and keeps the better-supported pose (:func:`guided_passes`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from grip import geometry
 from grip.errors import GripInputError
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
-from grip.runtime.matching import Correspondences, PriorWindow, coarse_correspondences, match
+from grip.runtime.matching import Correspondences, PriorWindow, Radii, coarse_correspondences, match
 from grip.runtime.preprocess import Prepared, coarse_pixels, fine_pixels
 from grip.runtime.spec import Acceptance, InferenceSpec, PoseSettings
 
@@ -50,6 +51,9 @@ class StageResult:
     # T0 was kept as the pose (it had at least the refined pose's support)
     initial_pose_inliers: int | None = None
     kept_initial_pose: bool = False
+    # guided passes (guided_passes): (inliers, correspondences) of this pose on the unguided matches, which
+    # the acceptance rule judges (matches picked near a pose support any pose); None: no guided pass ran
+    support: tuple[int, int] | None = None
 
     @property
     def num_correspondences(self) -> int:
@@ -119,11 +123,14 @@ def project_at(T_camera_from_cloud: np.ndarray, points: np.ndarray, K: np.ndarra
     return geometry.project(cam, K)[0]
 
 
-def prior_window(T0: np.ndarray, prep: Prepared, spec: InferenceSpec) -> PriorWindow | None:
-    """The T0 window of stage 2's matching (matching.prior_radius_c / _f, pixels at pose.reference_width)
-    or None when both radii are None."""
+def prior_window(
+    T0: np.ndarray, prep: Prepared, spec: InferenceSpec, radii: Radii | None = None
+) -> PriorWindow | None:
+    """The window of matching near ``T0``'s projections: radii (C, F), default stage 2's
+    matching.prior_radius_c / _f, in pixels at pose.reference_width; None when both radii are None."""
     mc = spec.matching
-    if mc.prior_radius_c is None and mc.prior_radius_f is None:
+    radius_c, radius_f = (mc.prior_radius_c, mc.prior_radius_f) if radii is None else radii
+    if radius_c is None and radius_f is None:
         return None
     scale = reference_scale(spec.pose.reference_width, prep.image_hw[1])
     return PriorWindow(
@@ -131,8 +138,8 @@ def prior_window(T0: np.ndarray, prep: Prepared, spec: InferenceSpec) -> PriorWi
         project_at(T0, prep.pyramid.points[-1], prep.K),
         fine_pixels(spec, prep.image_hw),
         project_at(T0, prep.pyramid.points[0], prep.K),
-        None if mc.prior_radius_c is None else float(mc.prior_radius_c) * scale,
-        None if mc.prior_radius_f is None else float(mc.prior_radius_f) * scale,
+        None if radius_c is None else float(radius_c) * scale,
+        None if radius_f is None else float(radius_f) * scale,
     )
 
 
@@ -152,10 +159,31 @@ def match_and_solve(
     -> grip.runtime.matching.match -> :func:`solve_pose` (``prior``: its first hypothesis; without one and
     with ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
     benchmark protocol's; the engine passes none. With matching.prior_radius_* the matches
-    are searched only near ``T0``'s projections (stage 2's initial pose; :func:`prior_window`)."""
+    are searched only near ``T0``'s projections (stage 2's initial pose; :func:`prior_window`); without a T0
+    (stage 1) the matching's guided passes follow (:func:`guided_passes`)."""
+    masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
+    window = None if T0 is None else prior_window(T0, prep, spec)
+    result = _match_solve(feats, prep, spec, window, prior, method=method, seed=seed, **masks)
+    if T0 is None and spec.matching.guided:
+        result = guided_passes(result, feats, prep, spec, method=method, seed=seed, **masks)
+    return result
+
+
+def _match_solve(
+    feats: tuple[np.ndarray, ...],
+    prep: Prepared,
+    spec: InferenceSpec,
+    window: PriorWindow | None,
+    prior: np.ndarray | None,
+    *,
+    method: str | None,
+    seed: int,
+    img_patch_mask: np.ndarray | None,
+    img_pixel_mask: np.ndarray | None,
+) -> StageResult:
+    """One matching (inside ``window`` when given) and its PnP (see :func:`match_and_solve`)."""
     img_c, pcd_c, img_f, pcd_f = feats
     t = time.perf_counter()
-    window = None if T0 is None else prior_window(T0, prep, spec)
     m = match(
         img_c, pcd_c, img_f, pcd_f, prep.img_patch_index, prep.pcd_patch_index, prep.pcd_patch_mask,
         prep.pcd_node_mask, spec.matching, img_patch_mask=img_patch_mask, img_pixel_mask=img_pixel_mask,
@@ -174,6 +202,40 @@ def match_and_solve(
     done = time.perf_counter()
     return StageResult(pixels, points, m.scores, T, int(inliers.sum()), m, inliers, reason,
                        1000.0 * (done - t_pose), 1000.0 * (t_pose - t))  # fmt: skip
+
+
+def guided_passes(
+    result: StageResult,
+    feats: tuple[np.ndarray, ...],
+    prep: Prepared,
+    spec: InferenceSpec,
+    *,
+    method: str | None = None,
+    seed: int = 0,
+    img_patch_mask: np.ndarray | None = None,
+    img_pixel_mask: np.ndarray | None = None,
+) -> StageResult:
+    """Ours (matching.guided): stage 1's ``result`` refined by matching the same features again near where its
+    pose T projects the nodes and points, once per (C, F) window of matching.guided (:func:`prior_window`),
+    each PnP with T as its first hypothesis, and T kept unless the new pose has more inliers on the new
+    matches (:func:`keep_initial_pose`; a pass whose PnP fails keeps T). The result carries ``support``: its
+    pose's (inliers, correspondences) on ``result``'s unguided matches, for the acceptance rule; the times
+    add up over the passes."""
+    if result.T_camera_from_cloud is None or not spec.matching.guided:
+        return result
+    threshold = pose_threshold(spec.pose, prep.image_hw[1])
+    masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
+    current, match_ms, pose_ms = result, result.match_ms, result.pose_ms
+    for radii in spec.matching.guided:
+        T = current.T_camera_from_cloud
+        window = prior_window(T, prep, spec, radii)
+        step = _match_solve(feats, prep, spec, window, T, method=method, seed=seed, **masks)
+        match_ms, pose_ms = match_ms + step.match_ms, pose_ms + step.pose_ms
+        current = keep_initial_pose(step, T, prep.K, threshold)
+    T = current.T_camera_from_cloud
+    n = int(pose_inliers(T, result.points, result.pixels, prep.K, threshold).sum())
+    return dataclasses.replace(current, match_ms=match_ms, pose_ms=pose_ms, initial_pose_inliers=None,
+                               kept_initial_pose=False, support=(n, result.num_correspondences))  # fmt: skip
 
 
 def keep_initial_pose(
@@ -272,13 +334,15 @@ def refine_hypotheses(
 
 def accept(result: StageResult, rule: Acceptance) -> tuple[bool, str | None]:
     """The acceptance rule (docs/engine.md): PnP found a pose with >= ``min_inliers`` inliers and an inlier
-    share >= ``min_inlier_ratio`` -> (True, None); else (False, the reason)."""
+    share >= ``min_inlier_ratio`` -> (True, None); else (False, the reason). After guided passes the inliers
+    are counted on the unguided matches (``result.support``)."""
     if result.T_camera_from_cloud is None:
         return False, result.reason or "PnP found no pose"
-    n, ratio = result.num_inliers, result.inlier_ratio
+    n, total = result.support or (result.num_inliers, result.num_correspondences)
+    ratio = n / total if total else 0.0
     if n < rule.min_inliers or ratio < rule.min_inlier_ratio:
         return False, (
-            f"too little inlier support: {n} inliers of {result.num_correspondences} correspondences "
+            f"too little inlier support: {n} inliers of {total} correspondences "
             f"({100.0 * ratio:.1f} %); a pose needs >= {rule.min_inliers} and >= "
             f"{100.0 * rule.min_inlier_ratio:.1f} %"
         )

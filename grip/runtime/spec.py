@@ -78,11 +78,13 @@ class InferenceSpec:
 
 def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
     """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False, the matching's
-    ``prior_radius_*`` only when set: a model with the defaults writes the manifest it wrote before them)."""
+    ``prior_radius_*`` and ``guided`` only when set: a model with the defaults writes the manifest it wrote
+    before them)."""
     out = dataclasses.asdict(spec)
     out["pyramid"]["neighbor_limits"] = list(spec.pyramid.neighbor_limits)
-    for key in ("prior_radius_c", "prior_radius_f"):
-        if out["matching"][key] is None:
+    out["matching"]["guided"] = [list(radii) for radii in spec.matching.guided]
+    for key in ("prior_radius_c", "prior_radius_f", "guided"):
+        if out["matching"][key] in (None, []):
             del out["matching"][key]
     if spec.pose.keep_t0:  # the default, also what a manifest without the key means (PoseSettings)
         del out["pose"]["keep_t0"]

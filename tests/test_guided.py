@@ -1,0 +1,160 @@
+"""Stage 1's guided passes (ours, ``matching.guided``): after stage 1's PnP the same features are matched
+again near where its pose projects the cloud, once per (C, F) window, and the better-supported pose is kept
+(grip.runtime.pipeline.guided_passes). Torch-free: the parser, the manifest round trip, and the pipeline on
+the toy pair with the shipped bundle."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from grip.errors import GripInputError
+from grip.pnp import pose_inliers
+from grip.runtime import pipeline
+from grip.runtime.matching import MatchingConfig, format_guided, parse_guided
+from grip.runtime.spec import Acceptance, spec_from_json, spec_to_json
+
+
+@pytest.mark.parametrize(
+    ("value", "want"),
+    [
+        ("64:32/32:16", ((64.0, 32.0), (32.0, 16.0))),
+        ("none:32", ((None, 32.0),)),
+        (" 128:None ", ((128.0, None),)),
+        ("off", ()),
+        ("", ()),
+        ([[64, 32], [None, 16]], ((64.0, 32.0), (None, 16.0))),
+        ((), ()),
+    ],
+)
+def test_parse_guided_forms(value, want):
+    assert parse_guided(value) == want
+    assert parse_guided(format_guided(want)) == want  # the text form round-trips
+    assert MatchingConfig(guided=value).guided == want  # the config normalises every form
+
+
+@pytest.mark.parametrize("value", ["64", "64:32:16", "a:b", "0:16", "-4:8", "none:none", "inf:8", [[1, 2, 3]],
+                                   [5], 7])  # fmt: skip
+def test_parse_guided_rejects_bad_values_by_name(value):
+    with pytest.raises(GripInputError) as err:
+        MatchingConfig(guided=value)
+    assert "matching.guided" in str(err.value)
+
+
+def test_format_guided():
+    assert format_guided(((64.0, 32.0), (None, 16.5))) == "64:32/none:16.5"
+    assert format_guided(()) == "off"
+
+
+def test_manifest_writes_guided_only_when_set():
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+
+    shipped = json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["inference"]
+    spec = spec_from_json(shipped)
+    if "guided" not in shipped["matching"]:
+        assert spec_to_json(spec) == shipped  # a manifest without passes is written unchanged
+    on = dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided="none:32/32:16"))
+    data = json.loads(json.dumps(spec_to_json(on)))
+    assert data["matching"]["guided"] == [[None, 32.0], [32.0, 16.0]]
+    assert spec_from_json(data).matching.guided == ((None, 32.0), (32.0, 16.0))
+    off = dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided=()))
+    assert "guided" not in spec_to_json(off)["matching"]
+
+
+def test_acceptance_judges_the_unguided_support():
+    res = pipeline.StageResult(np.zeros((100, 2)), np.zeros((100, 3)), np.ones(100, np.float32), np.eye(4),
+                               100, None, np.ones(100, bool))  # fmt: skip
+    rule = Acceptance(min_inliers=30, min_inlier_ratio=0.2)
+    assert pipeline.accept(res, rule) == (True, None)
+    ok, reason = pipeline.accept(dataclasses.replace(res, support=(12, 300)), rule)
+    assert not ok and "12 inliers of 300" in reason
+    assert pipeline.accept(dataclasses.replace(res, support=(90, 300)), rule) == (True, None)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    from grip.data.toy import toy_pair
+    from grip.runtime import preprocess
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+    from grip.runtime.engine import FEATURES, Registrar
+
+    rgb, _, cloud, K, T = toy_pair(240, 320, seed=2)
+    registrar = Registrar(DEFAULT_BUNDLE, intra_op_threads=1)
+    prep = preprocess.prepare(rgb, cloud, K, registrar.spec)
+    feats = registrar.stage1_features(prep)
+    return registrar, prep, tuple(feats[k] for k in FEATURES)
+
+
+def _with_guided(spec, guided):
+    return dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided=guided))
+
+
+def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):
+    registrar, prep, feats = toy
+    spec = _with_guided(registrar.spec, ())
+    first = pipeline.match_and_solve(feats, prep, spec)
+    assert first.T_camera_from_cloud is not None and first.support is None
+    guided_spec = _with_guided(spec, "48:12")
+    res = pipeline.match_and_solve(feats, prep, guided_spec)
+    T1 = first.T_camera_from_cloud
+    window = pipeline.prior_window(T1, prep, guided_spec, (48.0, 12.0))
+    uv = pipeline.project_at(T1, res.points, prep.K)
+    assert res.num_correspondences > 0
+    assert np.all(np.linalg.norm(uv - res.pixels, axis=1) <= window.radius_f + 1e-9)
+    ci, cp = res.matches.coarse_img, res.matches.coarse_pcd
+    assert np.all(np.linalg.norm(window.patch_uv[ci] - window.node_uv[cp], axis=1) <= window.radius_c + 1e-9)
+    # the unguided matches stray from that pose: the pass made the difference
+    far = np.linalg.norm(pipeline.project_at(T1, first.points, prep.K) - first.pixels, axis=1)
+    assert (far > window.radius_f).any()
+    # the kept pose has at least the support of stage 1's pose on the new matches, and `support` is its
+    # support on the unguided ones
+    threshold = pipeline.pose_threshold(spec.pose, prep.image_hw[1])
+    T = res.T_camera_from_cloud
+    assert int(pose_inliers(T, res.points, res.pixels, prep.K, threshold).sum()) == res.num_inliers
+    assert int(pose_inliers(T1, res.points, res.pixels, prep.K, threshold).sum()) <= res.num_inliers
+    n = int(pose_inliers(T, first.points, first.pixels, prep.K, threshold).sum())
+    assert res.support == (n, first.num_correspondences)
+    assert res.match_ms > first.match_ms  # the passes' time is counted
+
+
+def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy):
+    """The toy pair is not one the shipped model registers: stage 1's pose is far off, yet nearly every
+    match found near it is an inlier of it. The acceptance rule judges the unguided support instead."""
+    registrar, prep, feats = toy
+    res = pipeline.match_and_solve(feats, prep, _with_guided(registrar.spec, "none:32/32:16"))
+    assert res.inlier_ratio > 0.5
+    n, total = res.support
+    assert n / total < registrar.spec.acceptance.min_inlier_ratio
+    assert not pipeline.accept(res, registrar.spec.acceptance)[0]
+
+
+def test_the_engine_runs_the_passes_of_its_spec(toy):
+    from grip.runtime.engine import Registrar
+
+    registrar, prep, _ = toy
+    r = Registrar(registrar.bundle.path, intra_op_threads=1)
+    r.replace_matching_settings(guided=parse_guided("none:32"))
+    reg = r.register_prepared(prep)
+    assert r.spec.matching.guided == ((None, 32.0),)
+    assert reg.final.support is not None and not reg.success  # judged on the unguided support
+    r.replace_matching_settings(guided=())
+    assert r.register_prepared(prep).final.support is None
+
+
+def test_grip_eval_takes_guided_and_records_it(bench, tmp_path, capsys):
+    from grip.cli import main
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+
+    out = tmp_path / "eval.json"
+    args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test", "--limit", "1",
+            "--threads", "1", "--guided", "none:32/32:16", "--json", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert json.loads(out.read_text())["config"]["guided"] == "none:32/32:16"
+    capsys.readouterr()
+    rc = main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test",
+               "--limit", "1", "--guided", "32"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc != 0 and "--guided" in err and "Traceback" not in err

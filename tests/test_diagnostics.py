@@ -210,3 +210,39 @@ def test_grad_coherence_bad_input(bench, checkpoints, tmp_path, capsys):
     assert "not found" in capsys.readouterr().out
     assert main([*base, "--config", str(TINY), "--pairs", "1"]) == 2
     assert "at least 2 pairs" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- match errors
+def test_match_errors_is_the_ir_distance():
+    from conftest import load_benchmark_script
+
+    from grip import geometry, metrics
+
+    mod = load_benchmark_script("match_errors")
+    rng = np.random.default_rng(3)
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    depth = rng.uniform(1.0, 3.0, (60, 80))
+    depth[10:20, 10:20] = 0.0  # a hole
+    pixels = rng.uniform(0, 79, (200, 2)).clip(max=[79, 59])
+    T = np.eye(4)
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    cam = geometry.backproject_pixels(np.rint(pixels), geometry.sample_depth_nearest(depth, np.rint(pixels)), K)
+    points = geometry.transform_points(np.linalg.inv(T), cam + rng.normal(0, 0.04, cam.shape))
+    dist = mod.match_errors(pixels, points, depth, K, T)
+    hole = geometry.sample_depth_nearest(depth, np.rint(pixels)) <= 0
+    assert hole.any() and np.isinf(dist[hole]).all() and np.isfinite(dist[~hole]).all()
+    np.testing.assert_array_equal(dist < metrics.IR_RADIUS, metrics.inlier_mask(pixels, points, depth, K, T))
+    row = mod.summary(dist)
+    assert row["n"] == 200 and row["<5cm"] == pytest.approx(100 * np.mean(dist < 0.05))
+    assert row["<2.5cm"] <= row["<5cm"] <= row["<20cm"] <= 100.0 - 100.0 * hole.mean() + 1e-9
+
+
+@pytest.mark.torch
+@pytest.mark.usefixtures("one_torch_thread")
+def test_match_errors_command(bench, checkpoints, capsys):
+    from conftest import load_benchmark_script
+
+    mod = load_benchmark_script("match_errors")
+    assert mod.main([str(checkpoints["stage1"]), "--bench", str(bench), "--split", "test", "--pairs", "2"]) == 0
+    text = capsys.readouterr().out
+    assert all(f"{name}:" in text for name in ("pipeline", "true patches", "nearest point"))

@@ -81,10 +81,11 @@ def main(argv: list[str] | None = None) -> int:
             feats[2], feats[3], s.img_patch_index, s.pcd_patch_index, s.pcd_patch_mask, gi, gp,
             img_pixel_mask=s.depth_f.reshape(-1) > 0, k=cfg.matching.fine_k, min_similarity=-2.0,
         )  # fmt: skip
-        found["true patches"].append(match_errors(pixels[pi], points[qi], s.depth, s.K, s.T_camera_from_cloud))
+        T = s.T_camera_from_cloud
+        found["true patches"].append(match_errors(pixels[pi], points[qi], s.depth, s.K, T))
         uv = np.rint(pixels[np.unique(pi)])
         cam = geometry.backproject_pixels(uv, geometry.sample_depth_nearest(s.depth, uv), s.K)
-        tree = cKDTree(geometry.transform_points(s.T_camera_from_cloud, points))
+        tree = cKDTree(geometry.transform_points(T, points))
         found["nearest point"].append(tree.query(cam)[0])
     print(f"{args.checkpoint} (step {card.get('step')}), {args.pairs} {args.split} pairs of {args.bench}: "
           "share of the matches within each 3D distance of the truth (%)")  # fmt: skip

@@ -226,7 +226,8 @@ def test_match_errors_is_the_ir_distance():
     pixels = rng.uniform(0, 79, (200, 2)).clip(max=[79, 59])
     T = np.eye(4)
     T[:3, 3] = [0.1, -0.2, 0.3]
-    cam = geometry.backproject_pixels(np.rint(pixels), geometry.sample_depth_nearest(depth, np.rint(pixels)), K)
+    uv = np.rint(pixels)
+    cam = geometry.backproject_pixels(uv, geometry.sample_depth_nearest(depth, uv), K)
     points = geometry.transform_points(np.linalg.inv(T), cam + rng.normal(0, 0.04, cam.shape))
     dist = mod.match_errors(pixels, points, depth, K, T)
     hole = geometry.sample_depth_nearest(depth, np.rint(pixels)) <= 0
@@ -243,6 +244,7 @@ def test_match_errors_command(bench, checkpoints, capsys):
     from conftest import load_benchmark_script
 
     mod = load_benchmark_script("match_errors")
-    assert mod.main([str(checkpoints["stage1"]), "--bench", str(bench), "--split", "test", "--pairs", "2"]) == 0
+    args = [str(checkpoints["stage1"]), "--bench", str(bench), "--split", "test", "--pairs", "2"]
+    assert mod.main(args) == 0
     text = capsys.readouterr().out
     assert all(f"{name}:" in text for name in ("pipeline", "true patches", "nearest point"))

@@ -85,7 +85,7 @@ def toy(tmp_path_factory):
     registrar = Registrar(DEFAULT_BUNDLE, intra_op_threads=1)
     prep = preprocess.prepare(rgb, cloud, K, registrar.spec)
     feats = registrar.stage1_features(prep)
-    return registrar, prep, tuple(feats[k] for k in FEATURES)
+    return registrar, prep, tuple(feats[k] for k in FEATURES), T
 
 
 def _with_guided(spec, guided):
@@ -93,7 +93,7 @@ def _with_guided(spec, guided):
 
 
 def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):
-    registrar, prep, feats = toy
+    registrar, prep, feats, _ = toy
     spec = _with_guided(registrar.spec, ())
     first = pipeline.match_and_solve(feats, prep, spec)
     assert first.T_camera_from_cloud is not None and first.support is None
@@ -121,25 +121,32 @@ def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):
 
 
 def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy):
-    """The toy pair is not one the shipped model registers: stage 1's pose is far off, yet nearly every
-    match found near it is an inlier of it. The acceptance rule judges the unguided support instead."""
-    registrar, prep, feats = toy
-    res = pipeline.match_and_solve(feats, prep, _with_guided(registrar.spec, "none:32/32:16"))
-    assert res.inlier_ratio > 0.5
+    """Guided passes started from a pose far from the truth (10 deg about the cloud centre and 40 cm): nearly
+    every match found near it is an inlier of it, yet few of the unguided matches are, and the acceptance rule
+    judges those."""
+    registrar, prep, feats, T_true = toy
+    spec = _with_guided(registrar.spec, "none:32/32:16")
+    first = pipeline.match_and_solve(feats, prep, _with_guided(spec, ()))
+    centre = prep.pyramid.points[0].mean(axis=0)
+    T_wrong = pipeline.perturbed_pose(T_true, centre, np.random.default_rng(0), 10.0, 0.4, exact=True)
+    start = dataclasses.replace(first, T_camera_from_cloud=T_wrong)
+    res = pipeline.guided_passes(start, feats, prep, spec)
+    assert res.num_correspondences > 0 and res.inlier_ratio > 0.5
     n, total = res.support
-    assert n / total < registrar.spec.acceptance.min_inlier_ratio
-    assert not pipeline.accept(res, registrar.spec.acceptance)[0]
+    assert total == first.num_correspondences and n / total < spec.acceptance.min_inlier_ratio
+    assert not pipeline.accept(res, spec.acceptance)[0]
 
 
 def test_the_engine_runs_the_passes_of_its_spec(toy):
     from grip.runtime.engine import Registrar
 
-    registrar, prep, _ = toy
+    registrar, prep, _, _ = toy
     r = Registrar(registrar.bundle.path, intra_op_threads=1)
     r.replace_matching_settings(guided=parse_guided("none:32"))
     reg = r.register_prepared(prep)
     assert r.spec.matching.guided == ((None, 32.0),)
-    assert reg.final.support is not None and not reg.success  # judged on the unguided support
+    assert reg.final.support is not None
+    assert reg.success == pipeline.accept(reg.final, r.spec.acceptance)[0]
     r.replace_matching_settings(guided=())
     assert r.register_prepared(prep).final.support is None
 

@@ -109,8 +109,12 @@ class PriorWindow:
 
 def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     """|a_i - b_j| <= radius for (..., A, 2) x (..., B, 2) -> (..., A, B) bool (NaN: False)."""
-    d2 = ((a[..., :, None, :] - b[..., None, :, :]) ** 2).sum(-1)
-    return d2 <= radius * radius
+    du = a[..., :, None, 0] - b[..., None, :, 0]  # per coordinate: no (..., A, B, 2) temporary to reduce
+    dv = a[..., :, None, 1] - b[..., None, :, 1]
+    du *= du
+    dv *= dv
+    du += dv
+    return du <= radius * radius
 
 
 @dataclass

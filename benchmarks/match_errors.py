@@ -1,11 +1,10 @@
 """How far from the truth are a stage-1 checkpoint's matches? On pairs spread over a split, the 3D error of
-each match (the pixel back-projected with the sensor depth against its point under the ground truth, PROTOCOL
-§3's IR distance; no depth = infinitely far) for
+each match (grip.metrics.inlier_distances: PROTOCOL §3's IR distance; no depth = infinitely far) for
 
 - ``pipeline``: the correspondences the pipeline outputs (coarse + fine matching, the checkpoint's settings,
   guided passes included when it has them);
-- ``true patches``: the fine matching (mutual top-k, no similarity floor) run inside the ground-truth patch
-  pairs (overlap > 0.3) instead of the predicted ones, i.e. the fine level alone;
+- ``true patches``: the fine matching run inside the ground-truth patch pairs (overlap > 0.3) instead of the
+  predicted ones (mutual top-k, no similarity floor, as tools.match_check), i.e. the fine level alone;
 - ``nearest point``: for every pixel of those matches, the nearest level-0 point under the ground truth,
   i.e. what the 5-cm voxels of level 0 allow at best.
 
@@ -21,21 +20,6 @@ import argparse
 import numpy as np
 
 EDGES_M = (0.025, 0.05, 0.075, 0.10, 0.20)
-
-
-def match_errors(pixels: np.ndarray, points: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                 T_camera_from_cloud: np.ndarray) -> np.ndarray:  # fmt: skip
-    """(M,) metres between each pixel (M, 2) back-projected with ``depth`` (H, W) and its point (M, 3) under
-    the ground truth; inf where the pixel has no depth (an outlier for IR, grip.metrics.inlier_mask)."""
-    from grip import geometry
-
-    rounded = np.rint(np.asarray(pixels, np.float64).reshape(-1, 2))
-    z = geometry.sample_depth_nearest(np.asarray(depth), rounded)
-    pix_cam = geometry.backproject_pixels(rounded, z, K)
-    pts_cam = geometry.transform_points(T_camera_from_cloud, np.asarray(points, np.float64).reshape(-1, 3))
-    dist = np.linalg.norm(pix_cam - pts_cam, axis=1)
-    dist[z <= 0] = np.inf
-    return dist
 
 
 def summary(dist: np.ndarray) -> dict[str, float]:
@@ -60,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from grip import geometry
+    from grip.metrics import inlier_distances
     from grip.runtime.matching import fine_matching
     from model.data import PairDataset, compute_targets
     from model.inference import features_numpy, fine_pixels_original, load_checkpoint, match_and_solve
@@ -72,17 +57,17 @@ def main(argv: list[str] | None = None) -> int:
         s = ds[int(i)]
         feats = features_numpy(net, s)
         reg = match_and_solve(feats, s, cfg)
-        found["pipeline"].append(match_errors(reg.pixels, reg.points, s.depth, s.K, s.T_camera_from_cloud))
+        T = s.T_camera_from_cloud
+        found["pipeline"].append(inlier_distances(reg.pixels, reg.points, s.depth, s.K, T))
         overlaps = compute_targets(s, cfg, np.random.default_rng(0))["overlaps"]
         valid = overlaps * s.img_patch_mask[:, None] * s.pcd_node_mask[None, :]
         gi, gp = np.nonzero(valid > 0.3)
-        pixels, points = fine_pixels_original(s, cfg), s.pyramid.points[0].astype(np.float64)
-        pi, qi, _ = fine_matching(
+        pi, qi, _ = fine_matching(  # as tools.match_check.fine_stats (not importable from a script here)
             feats[2], feats[3], s.img_patch_index, s.pcd_patch_index, s.pcd_patch_mask, gi, gp,
             img_pixel_mask=s.depth_f.reshape(-1) > 0, k=cfg.matching.fine_k, min_similarity=-2.0,
         )  # fmt: skip
-        T = s.T_camera_from_cloud
-        found["true patches"].append(match_errors(pixels[pi], points[qi], s.depth, s.K, T))
+        pixels, points = fine_pixels_original(s, cfg), s.pyramid.points[0].astype(np.float64)
+        found["true patches"].append(inlier_distances(pixels[pi], points[qi], s.depth, s.K, T))
         uv = np.rint(pixels[np.unique(pi)])
         cam = geometry.backproject_pixels(uv, geometry.sample_depth_nearest(s.depth, uv), s.K)
         tree = cKDTree(geometry.transform_points(T, points))

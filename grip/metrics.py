@@ -44,6 +44,15 @@ def inlier_mask(
     radius: float = IR_RADIUS,
 ) -> np.ndarray:
     """(M,) bool: correspondence i is an inlier (see :func:`inlier_ratio`)."""
+    return inlier_distances(pixels, points, depth, K, T_camera_from_cloud) < radius
+
+
+def inlier_distances(
+    pixels: np.ndarray, points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_camera_from_cloud: np.ndarray
+) -> np.ndarray:
+    """(M,) metres between each pixel (M, 2), rounded and back-projected with the sensor ``depth`` (H, W), and
+    its point (M, 3) moved by the ground-truth pose: the distance IR thresholds; inf where the pixel has no
+    depth (always an outlier)."""
     pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pixels) != len(points):
@@ -51,13 +60,14 @@ def inlier_mask(
             "correspondences", f"{len(pixels)} pixels but {len(points)} points", field="shape"
         )
     if len(pixels) == 0:
-        return np.zeros(0, dtype=bool)
+        return np.zeros(0, dtype=np.float64)
     rounded = np.rint(pixels)
     z = geometry.sample_depth_nearest(np.asarray(depth), rounded)
     pix_cam = geometry.backproject_pixels(rounded, z, K)
     pts_cam = geometry.transform_points(T_camera_from_cloud, points)
     dist = np.linalg.norm(pix_cam - pts_cam, axis=1)
-    return (z > 0) & (dist < radius)
+    dist[z <= 0] = np.inf
+    return dist
 
 
 def inlier_ratio(

@@ -213,7 +213,7 @@ def test_grad_coherence_bad_input(bench, checkpoints, tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- match errors
-def test_match_errors_is_the_ir_distance():
+def test_inlier_distances_are_what_ir_thresholds():
     from conftest import load_benchmark_script
 
     from grip import geometry, metrics
@@ -229,7 +229,7 @@ def test_match_errors_is_the_ir_distance():
     uv = np.rint(pixels)
     cam = geometry.backproject_pixels(uv, geometry.sample_depth_nearest(depth, uv), K)
     points = geometry.transform_points(np.linalg.inv(T), cam + rng.normal(0, 0.04, cam.shape))
-    dist = mod.match_errors(pixels, points, depth, K, T)
+    dist = metrics.inlier_distances(pixels, points, depth, K, T)
     hole = geometry.sample_depth_nearest(depth, np.rint(pixels)) <= 0
     assert hole.any() and np.isinf(dist[hole]).all() and np.isfinite(dist[~hole]).all()
     np.testing.assert_array_equal(dist < metrics.IR_RADIUS, metrics.inlier_mask(pixels, points, depth, K, T))

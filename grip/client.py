@@ -135,7 +135,7 @@ class Client:
     def register(self, image: ImageInput, cloud: CloudInput, intrinsics: IntrinsicsInput,
                  initial_pose: Any = None, **options: Any) -> dict[str, Any]:  # fmt: skip
         """``POST /register`` -> the response JSON; ``options``: solver, seed, return_correspondences,
-        max_correspondences."""
+        max_correspondences, hypotheses, cloud_up."""
         files, data = register_request(image, cloud, intrinsics, initial_pose, options)
         return _result(self._send("POST", "/register", files=files, data=data))
 

@@ -201,6 +201,45 @@ def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * (Kx @ Kx)
 
 
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def parse_up(spec: object, source: str = "cloud_up") -> np.ndarray:
+    """The up direction of a cloud's frame -> unit (3,) float64. ``spec``: an axis name with an optional sign
+    ("z", "+y", "-x") or three numbers (a sequence, or a string "a,b,c"); a zero or non-finite vector is an
+    error."""
+    if isinstance(spec, str):
+        text = spec.strip().lower()
+        sign, name = (-1.0, text[1:]) if text.startswith("-") else (1.0, text.lstrip("+"))
+        if name in AXES:
+            v = np.zeros(3)
+            v[AXES[name]] = sign
+            return v
+        spec = text.split(",")
+    try:
+        v = np.asarray([float(x) for x in spec], dtype=np.float64)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) < 1e-9:
+        raise GripInputError(source, f"expected an axis (x, +y, -z, ...) or three finite numbers not all 0, "
+                             f"got {spec!r}", field="cloud_up")  # fmt: skip
+    return v / np.linalg.norm(v)
+
+
+def up_rotation(up: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking the unit direction ``up`` to +z (180 degrees about x for -z), so
+    that a cloud turned by it (p -> R p) stands z-up as the training clouds do."""
+    u = np.asarray(up, dtype=np.float64).reshape(3)
+    u = u / np.linalg.norm(u)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(u @ z)
+    if c < -1.0 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(u, z)
+    Vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + Vx + (Vx @ Vx) / (1.0 + c)
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Rotation angle of R in degrees (clipped arccos of (trace - 1) / 2)."""
     c = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0

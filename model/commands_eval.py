@@ -42,6 +42,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from grip import metrics
+    from grip.data.benchmark import up_pairs
     from model.data import PairDataset
     from model.inference import checkpoint_stage, pair_result, register_sample
     from model.inference_stage2 import load_any_checkpoint, perturbed_sample_pose, register_sample_stage2
@@ -72,6 +73,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
                              "checkpoint and --stage 2")  # fmt: skip
     stage1 = net.stage1 if ckpt_stage == 2 else net  # the frozen stage 1 inside a stage-2 model
     dataset = PairDataset(args.bench, args.split, cfg, train=False)
+    dataset.pairs = up_pairs(dataset.pairs, args.cloud_up)
     scenes = parse_scenes(args.scenes)
     indices = select_pairs([p.scene for p in dataset.pairs], scenes, args.limit, args.shard)
     method = SOLVERS[args.solver]
@@ -108,7 +110,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
-        "guided": format_guided(cfg.matching.guided),
+        "guided": format_guided(cfg.matching.guided), "cloud_up": args.cloud_up,
         "step": card.get("step"), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

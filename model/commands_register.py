@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
-from grip.runtime.pipeline import Registration, finish
+from grip.runtime.pipeline import Registration, finish, register_with_up
 
 SOLVERS = {"ransac": "score_ransac", "weighted": "weighted", "opencv": "opencv"}
 
@@ -43,12 +43,13 @@ def registration_with_checkpoint(
     loaded: tuple | None = None,
     threads: int | None = None,
     hypotheses: int = 1,
+    cloud_up: Any = None,
 ) -> Registration:
     """Load ``checkpoint`` (stage 1 or 2; or pass ``loaded`` = load_any_checkpoint's result) and register
     ``rgb`` (H,W,3) uint8 with ``cloud`` (N,3) given ``K`` (3,3) -> a grip.runtime.pipeline.Registration
     (timings without ``decode`` / ``total``, which the caller owns). ``solver``: ransac / weighted / opencv
     (None: the config's); ``threads``: torch intra-op threads; ``hypotheses``: stage 2's T0 hypotheses
-    (engine)."""
+    (engine); ``cloud_up``: the up direction of the cloud's frame (grip.runtime.pipeline.register_with_up)."""
     if threads:
         import torch
 
@@ -68,23 +69,27 @@ def registration_with_checkpoint(
         raise GripInputError("--initial-pose", "stage 1 does not take an initial pose: it needs a stage-2 "
                              "checkpoint", field="stage")  # fmt: skip
     method = None if solver is None else SOLVERS[solver]
-    t = time.perf_counter()
-    sample = sample_from_arrays(rgb, cloud, K, cfg, source=cloud_source)
-    timings: dict[str, float | None] = {"preprocess": 1000.0 * (time.perf_counter() - t)}
-    if stage == 2:
-        reg2 = register_sample_stage2(net, sample, cfg, initial_pose=initial_pose, method=method,
-                                      use_depth_mask=False, hypotheses=hypotheses)  # fmt: skip
-        final, stage1, T_init, refined = reg2.final, reg2.stage1, reg2.T_init, reg2.refined
-        runs, chosen = reg2.runs, reg2.chosen_hypothesis
-        timings.update(reg2.timings_ms)
-    else:
+
+    def run(cloud: np.ndarray, initial_pose: np.ndarray | None) -> Registration:
         t = time.perf_counter()
-        final = register_sample(net, sample, cfg, method=method, use_depth_mask=False)
-        network_ms = 1000.0 * (time.perf_counter() - t) - final.pose_ms - final.match_ms
-        timings.update(stage1=network_ms, stage1_matching=final.match_ms, stage1_pose=final.pose_ms)
-        stage1, T_init, refined = final, None, False
-        runs, chosen = [], 0
-    model = model_json(card, checkpoint_paths(checkpoint)[0], cfg.name)
-    acceptance = inference_spec(cfg).acceptance
-    return finish(final, stage1, T_init, refined, acceptance, timings, model, stage2_expected=stage == 2,
-                  runs=runs, chosen=chosen)  # fmt: skip
+        sample = sample_from_arrays(rgb, cloud, K, cfg, source=cloud_source)
+        timings: dict[str, float | None] = {"preprocess": 1000.0 * (time.perf_counter() - t)}
+        if stage == 2:
+            reg2 = register_sample_stage2(net, sample, cfg, initial_pose=initial_pose, method=method,
+                                          use_depth_mask=False, hypotheses=hypotheses)  # fmt: skip
+            final, stage1, T_init, refined = reg2.final, reg2.stage1, reg2.T_init, reg2.refined
+            runs, chosen = reg2.runs, reg2.chosen_hypothesis
+            timings.update(reg2.timings_ms)
+        else:
+            t = time.perf_counter()
+            final = register_sample(net, sample, cfg, method=method, use_depth_mask=False)
+            network_ms = 1000.0 * (time.perf_counter() - t) - final.pose_ms - final.match_ms
+            timings.update(stage1=network_ms, stage1_matching=final.match_ms, stage1_pose=final.pose_ms)
+            stage1, T_init, refined = final, None, False
+            runs, chosen = [], 0
+        model = model_json(card, checkpoint_paths(checkpoint)[0], cfg.name)
+        acceptance = inference_spec(cfg).acceptance
+        return finish(final, stage1, T_init, refined, acceptance, timings, model, stage2_expected=stage == 2,
+                      runs=runs, chosen=chosen)  # fmt: skip
+
+    return register_with_up(run, cloud, initial_pose, cloud_up, cloud_source)

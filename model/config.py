@@ -237,6 +237,10 @@ class TrainConfig:
     # gradient accumulation: an optimizer step averages the gradients of this many pairs per rank (the
     # effective batch is accumulate x ranks); an epoch keeps its pairs, so it has 1 / accumulate the steps
     accumulate: int = 1
+    # the pair order (model.train.epoch_order): "sweep" walks one permutation of all pairs across the epochs
+    # (every pair once before any repeats); "permutation" draws each epoch anew (the trainers before
+    # session 20)
+    epoch_sampling: str = "sweep"
 
     @property
     def mix_benches(self) -> tuple[str, ...]:
@@ -255,6 +259,9 @@ class TrainConfig:
             raise GripInputError("config", "train.images_per_step must be >= 1", field="images_per_step")
         if self.accumulate < 1:
             raise GripInputError("config", "train.accumulate must be >= 1", field="accumulate")
+        if self.epoch_sampling not in ("sweep", "permutation"):
+            raise GripInputError("config", "train.epoch_sampling must be 'sweep' or 'permutation', "
+                                 f"got {self.epoch_sampling!r}", field="epoch_sampling")  # fmt: skip
         if self.mix_bench is not None and not self.mix_bench:
             raise GripInputError("config", "train.mix_bench names no benchmark", field="mix_bench")
         if not self.mix_splits or not set(self.mix_splits) <= {"train", "val", "test"}:

@@ -363,13 +363,27 @@ def write_run_config(out: Path, cfg: ModelConfig) -> None:
 
 
 def epoch_order(
-    num_pairs: int, steps_per_epoch: int, seed: int, epoch: int, epoch_step: int, dist_info: DistInfo
-) -> np.ndarray:
-    """The pair indices this rank visits in ``epoch`` from its step ``epoch_step`` on: a permutation seeded
-    by (seed, epoch), repeated or cut to ``steps_per_epoch`` steps per rank and dealt to the ranks in turn."""
-    perm = np.random.default_rng([seed, epoch]).permutation(num_pairs)
-    order = np.resize(perm, steps_per_epoch * dist_info.world)[dist_info.rank :: dist_info.world]
-    return order[epoch_step:]
+    num_pairs: int, steps_per_epoch: int, seed: int, epoch: int, epoch_step: int, dist_info: DistInfo,
+    sampling: str = "sweep",
+) -> np.ndarray:  # fmt: skip
+    """The pair indices this rank visits in ``epoch`` from its step ``epoch_step`` on, ``steps_per_epoch``
+    steps per rank dealt to the ranks in turn. ``sweep`` (``train.epoch_sampling``, the default): the epochs
+    walk one permutation of all pairs after the other (seeded by (seed, sweep)), so a run visits every pair
+    once before any repeats even when an epoch is shorter than the set; ``permutation`` (before session 20):
+    each epoch a new permutation seeded by (seed, epoch), cut or repeated to its steps, which over a run of
+    E x S pairs drawn from N leaves about exp(-E S / N) of the set unseen while others repeat."""
+    total = steps_per_epoch * dist_info.world
+    if sampling == "permutation":
+        perm = np.random.default_rng([seed, epoch]).permutation(num_pairs)
+        order = np.resize(perm, total)
+    else:
+        pos = epoch * total + np.arange(total, dtype=np.int64)  # positions in the run's stream of pairs
+        sweeps = pos // num_pairs
+        order = np.empty(total, dtype=np.int64)
+        for k in np.unique(sweeps):
+            at = sweeps == k
+            order[at] = np.random.default_rng([seed, int(k)]).permutation(num_pairs)[pos[at] % num_pairs]
+    return order[dist_info.rank :: dist_info.world][epoch_step:]
 
 
 class CsvLog:
@@ -485,7 +499,7 @@ def _train_epochs(
         lr = set_lr()
         train_set.set_epoch(s.epoch)
         order = epoch_order(len(train_set), steps_per_epoch * n_acc, tc.seed, s.epoch, s.epoch_step * n_acc,
-                            dist_info)  # fmt: skip
+                            dist_info, tc.epoch_sampling)  # fmt: skip
         loader = torch.utils.data.DataLoader(
             train_set, batch_size=None, sampler=order.tolist(), collate_fn=_identity,
             num_workers=tc.num_workers, persistent_workers=False,

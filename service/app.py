@@ -74,7 +74,8 @@ MULTIPART_SCHEMA = {
                         "options": {
                             "type": "string",
                             "description": "JSON {solver: ransac|weighted, seed, "
-                            "return_correspondences, max_correspondences, hypotheses: 1..8}",  # fmt: skip
+                            "return_correspondences, max_correspondences, hypotheses: 1..8, "
+                            "cloud_up: the cloud frame's up axis (e.g. -y) when it is not +z}",  # fmt: skip
                             "example": '{"solver": "ransac", "seed": 0, "max_correspondences": 500, '
                             '"hypotheses": 1}',
                         },
@@ -192,7 +193,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             decode_ms = 1000.0 * (time.perf_counter() - t)
             o = job.options
             reg = registrar.register(rgb, cloud, job.K, job.initial_pose, solver=o.solver, seed=o.seed,
-                                     hypotheses=o.hypotheses)  # fmt: skip
+                                     hypotheses=o.hypotheses, cloud_up=o.cloud_up)  # fmt: skip
             total = 1000.0 * (time.perf_counter() - t)
             out = registration_json(reg, return_correspondences=o.return_correspondences,
                                     max_correspondences=o.max_correspondences,

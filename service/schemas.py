@@ -5,7 +5,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from grip.errors import GripInputError
+from grip.geometry import parse_up
 
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Matrix4 = Annotated[list[Annotated[list[Number], Field(min_length=4, max_length=4)]],
@@ -38,6 +41,22 @@ class Options(BaseModel):
     hypotheses: int = Field(1, ge=1, le=8, strict=True, description="stage 2 at up to this many distinct "
                             "stage-1 poses (RANSAC modes), the one with the most inliers reported; each "
                             "extra one costs about one stage-2 run")  # fmt: skip
+    cloud_up: str | list[float] | None = Field(
+        None,
+        description="the up direction of the cloud's frame when it is not +z: an axis (x, -y, +z, ...) "
+        "or three numbers; the models were trained on z-up clouds (default: the cloud as given)",
+        examples=["-y", [0.0, 1.0, 0.0]],
+    )
+
+    @field_validator("cloud_up")
+    @classmethod
+    def _valid_up(cls, value: str | list[float] | None) -> str | list[float] | None:
+        if value is not None:
+            try:
+                parse_up(value)
+            except GripInputError as exc:
+                raise ValueError(str(exc)) from None
+        return value
 
 
 class InitialPose(BaseModel):

@@ -199,6 +199,30 @@ def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
     assert "hypotheses" in options["description"] and "hypotheses" in options["example"]
 
 
+def test_cloud_up_option_reaches_the_engine(client, pair, monkeypatch):
+    """options.cloud_up (an axis or three numbers) is passed to Registrar.register (default None); a bad one
+    is a 422 naming the field; the OpenAPI form documents it."""
+    registrar = client.app.state.model.registrar
+    seen = []
+    real = registrar.register
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("cloud_up"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(registrar, "register", spy)
+    assert _post(client, pair, options='{"cloud_up": "-y"}').status_code == 200
+    assert _post(client, pair, options='{"cloud_up": [0, 1, 0]}').status_code == 200
+    assert _post(client, pair).status_code == 200
+    assert seen == ["-y", [0.0, 1.0, 0.0], None]
+    for bad in ('{"cloud_up": "up"}', '{"cloud_up": [0, 0, 0]}', '{"cloud_up": [1, 2]}', '{"cloud_up": 3}'):
+        r = _post(client, pair, options=bad)
+        assert_error(r, 422, "invalid_input")
+        assert "cloud_up" in r.text
+    form = client.get("/openapi.json").json()["paths"]["/register"]["post"]["requestBody"]["content"]
+    assert "cloud_up" in form["multipart/form-data"]["schema"]["properties"]["options"]["description"]
+
+
 def test_bad_options_and_initial_pose(client, pair):
     bad_options = ['{"solver": "magic"}', '{"seed": "3"}', '{"seed": -1}', '{"seed": 1.5}', '{"x": 1}',
                    '{"max_correspondences": -2}', '{"return_correspondences": 1}', "nope", "[]",

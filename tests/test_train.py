@@ -454,3 +454,28 @@ def test_pool_indices_cover_the_pool_once_before_repeating():
     assert pool_indices(4, 6) == [0, 1, 2, 3, 0, 1]
     assert pool_indices(10, 4) == [0, 2, 5, 7]
     assert sorted(set(pool_indices(9, 9))) == list(range(9))
+
+
+def test_sweep_order_visits_every_pair_once_before_repeating_across_short_epochs():
+    """train.epoch_sampling "sweep": epochs of 6 pairs over 20 visit all 20 once in the first 20 positions
+    (then a new permutation), the two ranks share each epoch without overlap, a resumed epoch continues the
+    same order; "permutation" (the old order) repeats pairs within the first 20 draws for this seed."""
+    from model.train import DistInfo, epoch_order
+
+    n, per_rank, world = 20, 3, 2
+    stream = []
+    for epoch in range(7):
+        ranks = [epoch_order(n, per_rank, 5, epoch, 0, DistInfo(rank=r, world=world)) for r in range(world)]
+        assert not set(ranks[0].tolist()) & set(ranks[1].tolist())
+        resumed = epoch_order(n, per_rank, 5, epoch, 1, DistInfo(rank=1, world=world))
+        assert np.array_equal(resumed, ranks[1][1:])
+        merged = np.empty(per_rank * world, dtype=np.int64)
+        for r in range(world):
+            merged[r::world] = ranks[r]
+        stream += merged.tolist()
+    assert sorted(stream[:n]) == list(range(n)) and sorted(stream[n : 2 * n]) == list(range(n))
+    assert stream[:n] != stream[n : 2 * n]
+    old = [i for e in range(4) for i in epoch_order(n, 6, 5, e, 0, DistInfo(), "permutation").tolist()]
+    assert len(set(old[:n])) < n
+    with pytest.raises(GripInputError, match="epoch_sampling"):
+        dataclasses.replace(load_config("configs/tiny.yaml").train, epoch_sampling="random")

@@ -13,7 +13,15 @@
   a neighbour's normal within 12.5 cm is > 30 deg from its own) and of those on a plane, and the share of the
   inliers that lie on non-planar points, beside the non-planar share of all level-0 points.
 
-    python -m tools.match_check CKPT --bench BENCH [--split val] [--pairs 6]
+    python -m tools.match_check CKPT --bench BENCH [--split val] [--pairs 6] [--rotate x:90] \
+        [--image-aug blur=1,noise=8] [--cloud-noise 0.01]
+
+``--rotate AXIS:DEG`` turns every cloud about the axis of its own frame (the ground truth compensated, so
+the task is unchanged): a model whose features are tied to the orientation of the cloud's frame (e.g. the
+synthetic rooms' z-up) loses its matches under it. ``--image-aug`` degrades every image with the training
+augmentation's operations (model.augment.augment_image: color, vignette, blur, noise, jpeg, seeded per image)
+and ``--cloud-noise S`` moves every cloud point by N(0, S) metres per axis, so the sensitivity of a trained
+model to each sensor effect can be read before any training with it.
 """
 
 from __future__ import annotations
@@ -135,17 +143,76 @@ def planarity_stats(
             "nonplanar_points": float(flag.mean())}  # fmt: skip
 
 
+def axis_rotation(spec: str) -> np.ndarray:
+    """'x:90' -> (3, 3) rotation by 90 degrees about the x axis (right-handed)."""
+    axis, _, deg = spec.partition(":")
+    if axis not in ("x", "y", "z") or not deg:
+        raise SystemExit(f"match_check: --rotate {spec!r}: expected AXIS:DEG with AXIS x, y or z")
+    a = np.deg2rad(float(deg))
+    c, s = np.cos(a), np.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)]["xyz".index(axis)]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+class DegradedPair:
+    """A benchmark pair (duck-typed as grip.data.benchmark.Pair) whose image and cloud are read degraded:
+    ``image_aug`` the keyword arguments of model.augment.augment_image, ``cloud_noise`` a per-axis Gaussian
+    std in metres; both seeded by the pair's image and cloud names."""
+
+    def __init__(self, pair, image_aug: dict[str, float], cloud_noise: float):
+        self.pair, self.image_aug, self.cloud_noise = pair, image_aug, cloud_noise
+
+    def __getattr__(self, name: str):
+        return getattr(self.pair, name)
+
+    def _rng(self, path) -> np.random.Generator:
+        import zlib
+
+        return np.random.default_rng(zlib.crc32(str(path).encode()))
+
+    def read_image(self) -> np.ndarray:
+        from model.augment import augment_image
+
+        return augment_image(self.pair.read_image(), self._rng(self.pair.image), **self.image_aug)
+
+    def read_cloud(self) -> np.ndarray:
+        cloud = self.pair.read_cloud()
+        if not self.cloud_noise:
+            return cloud
+        noise = self._rng(self.pair.cloud).normal(scale=self.cloud_noise, size=cloud.shape)
+        return (cloud + noise).astype(np.float32)
+
+
+def parse_image_aug(spec: str | None) -> dict[str, float]:
+    """'blur=1,noise=8' -> {"blur": 1.0, "noise": 8.0} (the names of model.augment.augment_image)."""
+    out: dict[str, float] = {}
+    for item in filter(None, (spec or "").split(",")):
+        name, _, value = item.partition("=")
+        if name not in ("color", "vignette", "blur", "noise", "jpeg") or not value:
+            raise SystemExit(f"match_check: --image-aug {item!r}: expected NAME=VALUE, NAME one of color, "
+                             "vignette, blur, noise, jpeg")  # fmt: skip
+        out[name] = float(value)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tools.match_check", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
     parser.add_argument("--bench", required=True)
     parser.add_argument("--split", default="val")
     parser.add_argument("--pairs", type=int, default=6)
+    parser.add_argument("--rotate", default=None, help="AXIS:DEG: turn every cloud about its frame's axis")
+    parser.add_argument("--image-aug", default=None, help="NAME=VALUE,...: degrade every image (module doc)")
+    parser.add_argument("--cloud-noise", type=float, default=0.0, help="per-axis point noise std (metres)")
     args = parser.parse_args(argv)
+    image_aug = parse_image_aug(args.image_aug)
 
     import torch
 
     torch.set_num_threads(1)
+    from grip.data.benchmark import turned_pairs
     from grip.data.planarity import nonplanar_mask
     from model.data import PairDataset, compute_targets
     from model.inference import features_numpy, load_checkpoint, match_and_solve
@@ -153,6 +220,10 @@ def main(argv: list[str] | None = None) -> int:
 
     net, cfg, card = load_checkpoint(args.checkpoint)
     ds = PairDataset(args.bench, args.split, cfg, train=False)
+    if args.rotate:
+        ds.pairs = turned_pairs(ds.pairs, axis_rotation(args.rotate))
+    if image_aug or args.cloud_noise:
+        ds.pairs = [DegradedPair(p, image_aug, args.cloud_noise) for p in ds.pairs]
     rows = []
     for i in spread_indices(len(ds), args.pairs):
         s = ds[int(i)]
@@ -170,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
         row["neg_above_pl"] = fine_negatives_above(img_f, pcd_f, targets, ~flag[targets["point"]])
         rows.append(row | fine_stats(img_f, pcd_f, s, cfg, ov))
     mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
-    print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs: "
+    turned = f", clouds turned {args.rotate}" if args.rotate else ""
+    turned += f", images degraded {args.image_aug}" if image_aug else ""
+    turned += f", cloud noise {args.cloud_noise} m" if args.cloud_noise else ""
+    print(f"{args.checkpoint} (step {card.get('step')}), {len(rows)} {args.split} pairs{turned}: "
           f"hub {100 * mean['hub']:.1f} %, median rank of the best positive node {mean['rank']:.3f} "
           f"(chance 0.5), spread {mean['spread']:.4f}, PIR {100 * mean['pir']:.1f} %; fine IR on the "
           f"ground-truth patch pairs {100 * mean['fine_ir']:.1f} % "

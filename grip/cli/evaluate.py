@@ -91,6 +91,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
+    parser.add_argument("--cloud-up", default=None, metavar="AXIS",
+                        help="the up direction of the benchmark's cloud frames when it is not +z (an "
+                             "axis such as -y, or a,b,c): every cloud and its ground truth turned to stand "
+                             "z-up, as the engine's cloud_up option does")  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="onnxruntime (or torch) intra-op threads")
 
 
@@ -150,7 +154,7 @@ def run_bundle(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from grip import metrics
-    from grip.data.benchmark import load_pairs
+    from grip.data.benchmark import load_pairs, up_pairs
     from grip.runtime.engine import Registrar
 
     noise = parse_noise(args.initial_pose_noise)
@@ -174,7 +178,7 @@ def run_bundle(args: argparse.Namespace) -> int:
     if noise is not None and stage != 2:
         raise GripInputError("--initial-pose-noise", "perturbs stage 2's initial pose: it needs a stage-2 "
                              "bundle and --stage 2")  # fmt: skip
-    pairs = load_pairs(args.bench, args.split)
+    pairs = up_pairs(load_pairs(args.bench, args.split), args.cloud_up)
     scenes = parse_scenes(args.scenes)
     indices = select_pairs([p.scene for p in pairs], scenes, args.limit, args.shard)
     depth_mask = not args.no_depth_mask
@@ -204,7 +208,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
         "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
         "prior_window": prior_window_config(spec.matching) if stage == 2 else None,
-        "guided": format_guided(spec.matching.guided),
+        "guided": format_guided(spec.matching.guided), "cloud_up": args.cloud_up,
         "seconds": round(time.time() - t0, 2), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

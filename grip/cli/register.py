@@ -1,6 +1,6 @@
 """``grip register --image IMG --cloud CLOUD --intrinsics fx,fy,cx,cy [--bundle DIR | --checkpoint CKPT]
 [--initial-pose POSE.txt] [--solver {ransac,weighted,opencv}] [--seed K] [--hypotheses K] [--threads T]
-[--json OUT] [--viz OUT.png]``: register one image with one point cloud.
+[--cloud-up AXIS] [--json OUT] [--viz OUT.png]``: register one image with one point cloud.
 
 - ``--bundle DIR`` (default: the shipped bundle, grip.runtime.bundle.DEFAULT_BUNDLE): the torch-free engine
   (grip.runtime.engine.Registrar);
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grip import io
+from grip import geometry, io
 from grip.errors import GripInputError
 from grip.runtime.pipeline import Registration, check_hypotheses
 from grip.runtime.response import registration_json
@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
+    parser.add_argument("--cloud-up", default=None, metavar="AXIS",
+                        help="the up direction of the cloud's frame when it is not +z (an axis such as -y, "
+                             "or a,b,c): the models were trained on z-up clouds")  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="write the whole response JSON here")
     parser.add_argument("--viz", type=Path, default=None, metavar="OUT.png",
                         help="draw the projected cloud and the correspondences over the image")  # fmt: skip
@@ -76,6 +79,8 @@ def _remote(args: argparse.Namespace, K: np.ndarray, initial_pose: np.ndarray | 
     options = {"seed": args.seed, **({"solver": args.solver} if args.solver else {})}
     if args.hypotheses != 1:  # only when asked: a service older than the option refuses unknown options
         options["hypotheses"] = args.hypotheses
+    if args.cloud_up is not None:
+        options["cloud_up"] = args.cloud_up
     key = args.api_key if args.api_key is not None else os.environ.get("GRIP_API_KEY")
     with Client(args.url, api_key=key, timeout=args.timeout) as client:
         return client.register(Path(args.image), Path(args.cloud), K, initial_pose, **options)
@@ -84,6 +89,8 @@ def _remote(args: argparse.Namespace, K: np.ndarray, initial_pose: np.ndarray | 
 def run(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     check_hypotheses(args.hypotheses, "--hypotheses")
+    if args.cloud_up is not None:
+        geometry.parse_up(args.cloud_up, "--cloud-up")
     K = io.parse_intrinsics(args.intrinsics, "--intrinsics")
     initial_pose = None if args.initial_pose is None else io.read_pose(args.initial_pose, "initial pose")
     rgb = cloud = None
@@ -118,7 +125,8 @@ def _local(args: argparse.Namespace, rgb: np.ndarray, cloud: np.ndarray, K: np.n
 
         return registration_with_checkpoint(args.checkpoint, rgb, cloud, K, initial_pose=initial_pose,
                                             solver=args.solver, cloud_source=args.cloud,
-                                            threads=args.threads, hypotheses=args.hypotheses)  # fmt: skip
+                                            threads=args.threads, hypotheses=args.hypotheses,
+                                            cloud_up=args.cloud_up)  # fmt: skip
     from grip.runtime.engine import Registrar
 
     registrar = Registrar(args.bundle, intra_op_threads=args.threads)
@@ -126,4 +134,5 @@ def _local(args: argparse.Namespace, rgb: np.ndarray, cloud: np.ndarray, K: np.n
         raise GripInputError("--initial-pose", "stage 1 does not take an initial pose: it needs a "
                              "stage-2 bundle", field="stage")  # fmt: skip
     return registrar.register(rgb, cloud, K, initial_pose, solver=args.solver, seed=args.seed,
-                              source=args.cloud, hypotheses=args.hypotheses)  # fmt: skip
+                              source=args.cloud, hypotheses=args.hypotheses,
+                              cloud_up=args.cloud_up)  # fmt: skip

@@ -99,6 +99,37 @@ class Pair:
         return io.read_cloud(self.cloud)
 
 
+@dataclass(frozen=True, eq=False)
+class TurnedPair(Pair):
+    """A pair whose cloud is read turned by ``R`` (p -> R p); its ground truth is given in the turned frame."""
+
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def read_cloud(self) -> np.ndarray:
+        return (super().read_cloud().astype(np.float64) @ self.R.T).astype(np.float32)
+
+
+def turned_pairs(pairs: list[Pair], R: np.ndarray) -> list[Pair]:
+    """The pairs with their clouds turned by the rotation R (3, 3) (p -> R p) and T_camera_from_cloud -> T R^T,
+    so the task is the same one in another cloud frame (``grip eval --cloud-up``, ``tools.match_check
+    --rotate``)."""
+    out: list[Pair] = []
+    for p in pairs:
+        T = p.T_camera_from_cloud.copy()
+        T[:3, :3] = T[:3, :3] @ R.T
+        values = {f.name: getattr(p, f.name) for f in dataclasses.fields(Pair)}
+        out.append(TurnedPair(**(values | {"T_camera_from_cloud": T}), R=np.asarray(R, np.float64)))
+    return out
+
+
+def up_pairs(pairs: list[Pair], cloud_up: str | None, source: str = "--cloud-up") -> list[Pair]:
+    """``grip eval --cloud-up``: the pairs turned (:func:`turned_pairs`) so that clouds whose frame has
+    ``cloud_up`` as its up direction stand z-up; unchanged when None."""
+    if cloud_up is None:
+        return pairs
+    return turned_pairs(pairs, geometry.up_rotation(geometry.parse_up(cloud_up, source)))
+
+
 def _pair_from_json(d: Any, bench: Path, source: str) -> Pair:
     if not isinstance(d, dict):
         raise GripInputError(source, "each line must be a JSON object", field="values")

@@ -37,6 +37,7 @@ from grip.runtime.pipeline import (
     match_and_solve,
     refine_hypotheses,
     refine_result,
+    register_with_up,
     stage1_hypotheses,
 )
 from grip.runtime.preprocess import Prepared
@@ -151,20 +152,28 @@ class Registrar:
         stage: int | None = None,
         source: str = "cloud",
         hypotheses: int = 1,
+        cloud_up: Any = None,
     ) -> Registration:
         """Register image_rgb (H, W, 3) uint8 with cloud (N, 3) given K (3, 3) of the image as given.
         ``initial_pose`` (4, 4) T_camera_from_cloud: stage 2 refines it (stage 1's matching and PnP
         skipped; stage-2 bundles only). ``solver``: ransac / weighted / opencv (default: the bundle's);
         ``stage`` 1 on a stage-2 bundle stops after stage 1. ``hypotheses`` k (1..8): stage 2 runs at up to
         k distinct stage-1 poses and the result with the most inliers is reported (1: stage 1's pose only;
-        an initial_pose is one hypothesis). Bad inputs raise GripInputError."""
+        an initial_pose is one hypothesis). ``cloud_up``: the up direction of the cloud's frame (an axis
+        such as "-y", or three numbers; grip.geometry.parse_up) when it is not +z: the cloud is turned to
+        stand z-up, as the models were trained, and the results are turned back, so poses and points stay
+        in the cloud's frame (None: the cloud as given). Bad inputs raise GripInputError."""
         t0 = time.perf_counter()
         initial_pose = check_initial_pose(initial_pose)
         hypotheses = check_hypotheses(hypotheses)
-        prep = preprocess.prepare(image_rgb, cloud, K, self.spec, source=source, workers=self.workers)
-        timings = {"preprocess": 1000.0 * (time.perf_counter() - t0)}
-        return self.register_prepared(prep, initial_pose, solver=solver, seed=seed, stage=stage,
-                                      timings=timings, t_start=t0, hypotheses=hypotheses)  # fmt: skip
+
+        def run(points: np.ndarray, pose: np.ndarray | None) -> Registration:
+            prep = preprocess.prepare(image_rgb, points, K, self.spec, source=source, workers=self.workers)
+            timings = {"preprocess": 1000.0 * (time.perf_counter() - t0)}
+            return self.register_prepared(prep, pose, solver=solver, seed=seed, stage=stage, timings=timings,
+                                          t_start=t0, hypotheses=hypotheses)  # fmt: skip
+
+        return register_with_up(run, cloud, initial_pose, cloud_up, source)
 
     def stage1_features(self, prep: Prepared) -> dict[str, np.ndarray]:
         """Stage-1 graph outputs by name for prepared inputs."""

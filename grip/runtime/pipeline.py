@@ -417,6 +417,44 @@ def finish(
                         len(runs), int(chosen), runs)  # fmt: skip
 
 
+def turned_pose(T_camera_from_cloud: np.ndarray | None, R: np.ndarray) -> np.ndarray | None:
+    """A pose of the cloud's frame as the pose of the cloud turned by R (p -> R p): T R^T (None stays)."""
+    if T_camera_from_cloud is None:
+        return None
+    return geometry.compose(T_camera_from_cloud, geometry.make_pose(R.T, np.zeros(3)))
+
+
+def unturn_registration(reg: Registration, R: np.ndarray) -> Registration:
+    """A registration of the cloud turned by R (p -> R p, the engine's ``cloud_up``) in the cloud's own frame:
+    every pose T -> T R, every matched point p -> R^T p; matches, scores and timings unchanged."""
+
+    def stage(res: StageResult | None) -> StageResult | None:
+        if res is None:
+            return None
+        return dataclasses.replace(res, points=(res.points.astype(np.float64) @ R).astype(res.points.dtype),
+                                   T_camera_from_cloud=turned_pose(res.T_camera_from_cloud, R.T))  # fmt: skip
+
+    runs = [stage(r) for r in reg.runs]
+    return dataclasses.replace(reg, final=stage(reg.final), stage1=stage(reg.stage1),
+                               T_init=turned_pose(reg.T_init, R.T), runs=runs)  # fmt: skip
+
+
+def register_with_up(
+    register: Callable[[np.ndarray, np.ndarray | None], Registration], cloud: np.ndarray,
+    initial_pose: np.ndarray | None, cloud_up: Any, source: str = "cloud",
+) -> Registration:  # fmt: skip
+    """``register(cloud, initial_pose)`` with the cloud turned to stand z-up when ``cloud_up`` (the up
+    direction of its frame, grip.geometry.parse_up) is given, and the result turned back into the cloud's
+    frame (:func:`unturn_registration`); None: ``register`` as it is."""
+    if cloud_up is None:
+        return register(cloud, initial_pose)
+    from grip import io
+
+    R = geometry.up_rotation(geometry.parse_up(cloud_up))
+    turned = geometry.transform_points(geometry.make_pose(R, np.zeros(3)), io.validate_points(cloud, source))
+    return unturn_registration(register(turned, turned_pose(initial_pose, R)), R)
+
+
 def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_pose") -> np.ndarray | None:
     """A finite 4x4 T_camera_from_cloud as float64, or None; GripInputError otherwise."""
     if initial_pose is None:

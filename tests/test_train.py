@@ -479,3 +479,15 @@ def test_sweep_order_visits_every_pair_once_before_repeating_across_short_epochs
     assert len(set(old[:n])) < n
     with pytest.raises(GripInputError, match="epoch_sampling"):
         dataclasses.replace(load_config("configs/tiny.yaml").train, epoch_sampling="random")
+
+
+def test_sample_coverage_counts_the_trainers_draws():
+    """benchmarks/sample_coverage.py: 3 epochs of 2 ranks x 2 steps x 2 pairs over 20 pairs draw 24 pairs,
+    the sweep all distinct up to the set's size (20), the old per-epoch permutation fewer for this seed."""
+    from conftest import load_benchmark_script
+
+    cov = load_benchmark_script("sample_coverage")
+    assert cov.distinct_draws(20, 8, 2, 6, 2, 3, "sweep") == (24, 20)
+    drawn, distinct = cov.distinct_draws(20, 8, 2, 5, 2, 3, "sweep")
+    assert (drawn, distinct) == (20, 20)
+    assert cov.distinct_draws(20, 8, 2, 5, 2, 3, "permutation")[1] < 20

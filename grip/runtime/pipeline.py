@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from grip import geometry
+from grip import geometry, io
 from grip.errors import GripInputError
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
@@ -448,8 +448,6 @@ def register_with_up(
     frame (:func:`unturn_registration`); None: ``register`` as it is."""
     if cloud_up is None:
         return register(cloud, initial_pose)
-    from grip import io
-
     R = geometry.up_rotation(geometry.parse_up(cloud_up))
     turned = geometry.transform_points(geometry.make_pose(R, np.zeros(3)), io.validate_points(cloud, source))
     return unturn_registration(register(turned, turned_pose(initial_pose, R)), R)

@@ -208,6 +208,7 @@ def parse_up(spec: object, source: str = "cloud_up") -> np.ndarray:
     """The up direction of a cloud's frame -> unit (3,) float64. ``spec``: an axis name with an optional sign
     ("z", "+y", "-x") or three numbers (a sequence, or a string "a,b,c"); a zero or non-finite vector is an
     error."""
+    given = spec
     if isinstance(spec, str):
         text = spec.strip().lower()
         sign, name = (-1.0, text[1:]) if text.startswith("-") else (1.0, text.lstrip("+"))
@@ -222,7 +223,7 @@ def parse_up(spec: object, source: str = "cloud_up") -> np.ndarray:
         v = np.zeros(0)
     if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) < 1e-9:
         raise GripInputError(source, f"expected an axis (x, +y, -z, ...) or three finite numbers not all 0, "
-                             f"got {spec!r}", field="cloud_up")  # fmt: skip
+                             f"got {given!r}", field="cloud_up")  # fmt: skip
     return v / np.linalg.norm(v)
 
 

@@ -24,6 +24,8 @@ def test_parse_up_takes_axes_and_vectors_and_names_bad_ones():
     for bad in ("up", "w", "1,2", "0,0,0", "nan,0,1", [1, 2], None, "1,a,3"):
         with pytest.raises(GripInputError, match="cloud_up"):
             geometry.parse_up(bad)
+    with pytest.raises(GripInputError, match="got 'sideways'"):  # the value as given, not as parsed
+        geometry.parse_up("sideways")
 
 
 @pytest.mark.parametrize("up", ["z", "-z", "x", "-x", "y", "-y", "1,2,3", "-0.2,0.9,-0.1"])

@@ -241,6 +241,13 @@ def up_rotation(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + Vx + (Vx @ Vx) / (1.0 + c)
 
 
+def turned_pose(T_camera_from_cloud: np.ndarray | None, R: np.ndarray) -> np.ndarray | None:
+    """A pose of a cloud's frame as the pose of the same cloud turned by R (p -> R p): T R^T (None stays)."""
+    if T_camera_from_cloud is None:
+        return None
+    return compose(T_camera_from_cloud, make_pose(np.asarray(R, np.float64).T, np.zeros(3)))
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Rotation angle of R in degrees (clipped arccos of (trace - 1) / 2)."""
     c = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0

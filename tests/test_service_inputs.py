@@ -176,18 +176,24 @@ def test_bad_intrinsics(client, pair):
     assert_error(_post(client, pair, intrinsics=None), 422, "invalid_input")  # missing
 
 
-def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
-    """options.hypotheses (1..8, default 1) is passed to Registrar.register; the response's stage2 says how
-    many ran; the OpenAPI form documents it."""
+def _spy_on_register(client, monkeypatch, keyword: str) -> list:
+    """The values of ``keyword`` that Registrar.register receives from now on, one per call."""
     registrar = client.app.state.model.registrar
-    seen = []
+    seen: list = []
     real = registrar.register
 
     def spy(*args, **kwargs):
-        seen.append(kwargs.get("hypotheses"))
+        seen.append(kwargs.get(keyword))
         return real(*args, **kwargs)
 
     monkeypatch.setattr(registrar, "register", spy)
+    return seen
+
+
+def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
+    """options.hypotheses (1..8, default 1) is passed to Registrar.register; the response's stage2 says how
+    many ran; the OpenAPI form documents it."""
+    seen = _spy_on_register(client, monkeypatch, "hypotheses")
     r = _post(client, pair, options='{"hypotheses": 3, "seed": 1}')
     assert r.status_code == 200, r.text
     stage2 = r.json()["stage2"]
@@ -202,15 +208,7 @@ def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
 def test_cloud_up_option_reaches_the_engine(client, pair, monkeypatch):
     """options.cloud_up (an axis or three numbers) is passed to Registrar.register (default None); a bad one
     is a 422 naming the field; the OpenAPI form documents it."""
-    registrar = client.app.state.model.registrar
-    seen = []
-    real = registrar.register
-
-    def spy(*args, **kwargs):
-        seen.append(kwargs.get("cloud_up"))
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(registrar, "register", spy)
+    seen = _spy_on_register(client, monkeypatch, "cloud_up")
     assert _post(client, pair, options='{"cloud_up": "-y"}').status_code == 200
     assert _post(client, pair, options='{"cloud_up": [0, 1, 0]}').status_code == 200
     assert _post(client, pair).status_code == 200

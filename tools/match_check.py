@@ -145,15 +145,12 @@ def planarity_stats(
 
 def axis_rotation(spec: str) -> np.ndarray:
     """'x:90' -> (3, 3) rotation by 90 degrees about the x axis (right-handed)."""
+    from grip import geometry
+
     axis, _, deg = spec.partition(":")
-    if axis not in ("x", "y", "z") or not deg:
+    if axis not in geometry.AXES or not deg:
         raise SystemExit(f"match_check: --rotate {spec!r}: expected AXIS:DEG with AXIS x, y or z")
-    a = np.deg2rad(float(deg))
-    c, s = np.cos(a), np.sin(a)
-    i, j = [(1, 2), (2, 0), (0, 1)]["xyz".index(axis)]
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return R
+    return geometry.axis_angle_to_matrix(np.deg2rad(float(deg)) * np.eye(3)[geometry.AXES[axis]])
 
 
 class DegradedPair:

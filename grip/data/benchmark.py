@@ -115,9 +115,8 @@ def turned_pairs(pairs: list[Pair], R: np.ndarray) -> list[Pair]:
     --rotate``)."""
     out: list[Pair] = []
     for p in pairs:
-        T = p.T_camera_from_cloud.copy()
-        T[:3, :3] = T[:3, :3] @ R.T
         values = {f.name: getattr(p, f.name) for f in dataclasses.fields(Pair)}
+        T = geometry.turned_pose(p.T_camera_from_cloud, R)
         out.append(TurnedPair(**(values | {"T_camera_from_cloud": T}), R=np.asarray(R, np.float64)))
     return out
 

@@ -417,13 +417,6 @@ def finish(
                         len(runs), int(chosen), runs)  # fmt: skip
 
 
-def turned_pose(T_camera_from_cloud: np.ndarray | None, R: np.ndarray) -> np.ndarray | None:
-    """A pose of the cloud's frame as the pose of the cloud turned by R (p -> R p): T R^T (None stays)."""
-    if T_camera_from_cloud is None:
-        return None
-    return geometry.compose(T_camera_from_cloud, geometry.make_pose(R.T, np.zeros(3)))
-
-
 def unturn_registration(reg: Registration, R: np.ndarray) -> Registration:
     """A registration of the cloud turned by R (p -> R p, the engine's ``cloud_up``) in the cloud's own frame:
     every pose T -> T R, every matched point p -> R^T p; matches, scores and timings unchanged."""
@@ -431,12 +424,13 @@ def unturn_registration(reg: Registration, R: np.ndarray) -> Registration:
     def stage(res: StageResult | None) -> StageResult | None:
         if res is None:
             return None
-        return dataclasses.replace(res, points=(res.points.astype(np.float64) @ R).astype(res.points.dtype),
-                                   T_camera_from_cloud=turned_pose(res.T_camera_from_cloud, R.T))  # fmt: skip
+        points = (res.points.astype(np.float64) @ R).astype(res.points.dtype)
+        T = geometry.turned_pose(res.T_camera_from_cloud, R.T)
+        return dataclasses.replace(res, points=points, T_camera_from_cloud=T)
 
     runs = [stage(r) for r in reg.runs]
     return dataclasses.replace(reg, final=stage(reg.final), stage1=stage(reg.stage1),
-                               T_init=turned_pose(reg.T_init, R.T), runs=runs)  # fmt: skip
+                               T_init=geometry.turned_pose(reg.T_init, R.T), runs=runs)  # fmt: skip
 
 
 def register_with_up(
@@ -450,7 +444,7 @@ def register_with_up(
         return register(cloud, initial_pose)
     R = geometry.up_rotation(geometry.parse_up(cloud_up))
     turned = geometry.transform_points(geometry.make_pose(R, np.zeros(3)), io.validate_points(cloud, source))
-    return unturn_registration(register(turned, turned_pose(initial_pose, R)), R)
+    return unturn_registration(register(turned, geometry.turned_pose(initial_pose, R)), R)
 
 
 def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_pose") -> np.ndarray | None:

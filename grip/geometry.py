@@ -227,6 +227,20 @@ def parse_up(spec: object, source: str = "cloud_up") -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+UP_AUTO = "auto"
+# the six axis directions "auto" tries, in this order (a tie keeps the earlier): the models' own z-up first,
+# then the y-up of OpenGL / ARKit / SUN3D-style frames
+AUTO_UPS = ("+z", "-y", "+y", "-z", "+x", "-x")
+
+
+def up_candidates(spec: object, source: str = "cloud_up") -> list[np.ndarray]:
+    """The up directions a registration with ``cloud_up`` = ``spec`` tries: the six axes (:data:`AUTO_UPS`)
+    for "auto", else the one :func:`parse_up` gives; each a unit (3,) float64."""
+    if isinstance(spec, str) and spec.strip().lower() == UP_AUTO:
+        return [parse_up(axis) for axis in AUTO_UPS]
+    return [parse_up(spec, source)]
+
+
 def up_rotation(up: np.ndarray) -> np.ndarray:
     """(3, 3) the smallest rotation taking the unit direction ``up`` to +z (180 degrees about x for -z), so
     that a cloud turned by it (p -> R p) stands z-up as the training clouds do."""

@@ -21,6 +21,13 @@ from grip.runtime.matching import MatchingConfig
 from grip.runtime.pyramid import PyramidConfig
 
 
+def _benches(names: str | tuple[str, ...] | None) -> tuple[str, ...]:
+    """One benchmark, a list of them or none, as a tuple."""
+    if names is None:
+        return ()
+    return (names,) if isinstance(names, str) else tuple(names)
+
+
 def _check_choice(section: str, name: str, value: str, allowed: tuple[str, ...]) -> None:
     """A clear config error unless ``value`` (of ``section.name``) is one of ``allowed``."""
     if value not in allowed:
@@ -229,6 +236,11 @@ class TrainConfig:
     mix_bench: str | tuple[str, ...] | None = None
     mix_share: float = 0.0
     mix_splits: tuple[str, ...] = ("train",)  # the splits of each mix_bench pooled (all three for new rooms)
+    # real pairs in the mix (issue 28): the train split only of one benchmark or a list of them (a real
+    # sequence split in time: its val / test frames never train), pooled, as this share of each epoch's pairs
+    # beside mix_share's
+    real_bench: str | tuple[str, ...] | None = None
+    real_share: float = 0.0
     context_lr_scale: float = 1.0  # stage 1: lr multiplier of the layers of transformer.fine_context
     encoder_lr_scale: float = 1.0  # stage 1: lr multiplier of a pretrained image encoder (image.encoder)
     # stage 1: K images of one fragment per step (the pair drawn and up to K - 1 other pairs of its
@@ -245,9 +257,12 @@ class TrainConfig:
     @property
     def mix_benches(self) -> tuple[str, ...]:
         """The benchmarks of ``mix_bench`` as a tuple (empty when none)."""
-        if self.mix_bench is None:
-            return ()
-        return (self.mix_bench,) if isinstance(self.mix_bench, str) else tuple(self.mix_bench)
+        return _benches(self.mix_bench)
+
+    @property
+    def real_benches(self) -> tuple[str, ...]:
+        """The benchmarks of ``real_bench`` as a tuple (empty when none)."""
+        return _benches(self.real_bench)
 
     def __post_init__(self) -> None:
         if self.schedule not in ("exponential", "cosine"):
@@ -270,6 +285,14 @@ class TrainConfig:
         if not 0.0 <= self.mix_share < 1.0 or (self.mix_share > 0) != (self.mix_bench is not None):
             raise GripInputError("config", "train.mix_share needs train.mix_bench and lies in [0, 1)",
                                  field="mix_share")  # fmt: skip
+        if self.real_bench is not None and not self.real_bench:
+            raise GripInputError("config", "train.real_bench names no benchmark", field="real_bench")
+        if not 0.0 <= self.real_share < 1.0 or (self.real_share > 0) != (self.real_bench is not None):
+            raise GripInputError("config", "train.real_share needs train.real_bench and lies in [0, 1)",
+                                 field="real_share")  # fmt: skip
+        if self.mix_share + self.real_share >= 1.0:
+            raise GripInputError("config", "train.mix_share + train.real_share must leave the main benchmark "
+                                 "a share (sum < 1)", field="real_share")  # fmt: skip
         limits = {"aug_color": 1.0, "aug_vignette": 0.9, "aug_blur": 1.0, "aug_noise": 64.0, "aug_jpeg": 1.0}
         for name, top in limits.items():
             if not 0.0 <= getattr(self, name) <= top:

@@ -256,6 +256,17 @@ def mix_pool(bench: str | Path, splits: tuple[str, ...]) -> list[Pair]:
     return [p for split in splits for p in load_pairs(bench, split) if p.scene in train_scenes]
 
 
+def _pool(benches: tuple[str, ...], splits: tuple[str, ...], field: str) -> list[Pair]:
+    """The :func:`mix_pool` pairs of ``benches`` in the order named; a clear error for one without pairs."""
+    pairs = []
+    for bench in benches:
+        found = mix_pool(bench, splits)
+        if not found:
+            raise GripInputError(bench, f"train.{field} has no pairs in {list(splits)}", field=field)
+        pairs += found
+    return pairs
+
+
 def pool_indices(n: int, m: int) -> list[int]:
     """m indices into n items: each item once, repeated in turn, when m >= n; else m spread evenly over
     all n (so a share smaller than the pool still draws from every benchmark and split of it)."""
@@ -268,23 +279,24 @@ class PairDataset:
     """Indexable dataset over a benchmark split (usable as a torch map-style Dataset). For training on the
     train split with ``train.mix_share`` s > 0, the pairs of ``train.mix_bench`` (one benchmark or several:
     the ``train.mix_splits`` of their training rooms, :func:`mix_pool`, pooled in the order named) are
-    appended (repeated as needed) so that they make a share s of the whole: e.g. real pairs among
-    synthetic ones, or new rooms."""
+    appended (repeated as needed) so that they make a share s of the whole: e.g. new rooms; likewise the
+    train pairs of ``train.real_bench`` at ``train.real_share`` (real frames among synthetic ones)."""
 
     def __init__(self, bench: str | Path, split: str, cfg: ModelConfig, *, train: bool, seed: int = 0):
         self.pairs = load_pairs(bench, split)
         self.mixed = 0  # pairs of train.mix_bench appended (training on the train split only)
+        self.real = 0  # pairs of train.real_bench appended after them
         tc = cfg.train
-        if train and split == "train" and tc.mix_share > 0:
-            extra = []
-            for mix in tc.mix_benches:
-                mix_pairs = mix_pool(mix, tc.mix_splits)
-                if not mix_pairs:
-                    raise GripInputError(mix, f"train.mix_bench has no pairs in {list(tc.mix_splits)}",
-                                         field="mix_bench")  # fmt: skip
-                extra += mix_pairs
-            self.mixed = round(len(self.pairs) * tc.mix_share / (1.0 - tc.mix_share))
-            self.pairs = self.pairs + [extra[j] for j in pool_indices(len(extra), self.mixed)]
+        if train and split == "train" and tc.mix_share + tc.real_share > 0:
+            total = len(self.pairs) / (1.0 - tc.mix_share - tc.real_share)  # the epoch's pairs, all shares
+            self.mixed, self.real = round(total * tc.mix_share), round(total * tc.real_share)
+            for benches, splits, count, field in (
+                (tc.mix_benches, tc.mix_splits, self.mixed, "mix_bench"),
+                (tc.real_benches, ("train",), self.real, "real_bench"),
+            ):
+                if count:
+                    pool = _pool(benches, splits, field)
+                    self.pairs = self.pairs + [pool[j] for j in pool_indices(len(pool), count)]
         self.bench = Path(bench)
         self.cfg = cfg
         self.train = train

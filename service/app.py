@@ -74,8 +74,8 @@ MULTIPART_SCHEMA = {
                         "options": {
                             "type": "string",
                             "description": "JSON {solver: ransac|weighted, seed, "
-                            "return_correspondences, max_correspondences, hypotheses: 1..8, "
-                            "cloud_up: the cloud frame's up axis (e.g. -y) when it is not +z}",  # fmt: skip
+                            "return_correspondences, max_correspondences, hypotheses: 1..8, cloud_up: "
+                            "the cloud frame's up axis (e.g. -y) when it is not +z, or auto}",  # fmt: skip
                             "example": '{"solver": "ransac", "seed": 0, "max_correspondences": 500, '
                             '"hypotheses": 1}',
                         },

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from grip.errors import GripInputError
-from grip.geometry import parse_up
+from grip.geometry import up_candidates
 
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Matrix4 = Annotated[list[Annotated[list[Number], Field(min_length=4, max_length=4)]],
@@ -44,8 +44,10 @@ class Options(BaseModel):
     cloud_up: str | list[float] | None = Field(
         None,
         description="the up direction of the cloud's frame when it is not +z: an axis (x, -y, +z, ...) "
-        "or three numbers; the models were trained on z-up clouds (default: the cloud as given)",
-        examples=["-y", [0.0, 1.0, 0.0]],
+        'or three numbers; the models were trained on z-up clouds (default: the cloud as given); "auto" '
+        "tries the six axes and keeps the best supported (six times the cost; the response's cloud_up "
+        "says which)",
+        examples=["-y", [0.0, 1.0, 0.0], "auto"],
     )
 
     @field_validator("cloud_up")
@@ -53,7 +55,7 @@ class Options(BaseModel):
     def _valid_up(cls, value: str | list[float] | None) -> str | list[float] | None:
         if value is not None:
             try:
-                parse_up(value)
+                up_candidates(value)
             except GripInputError as exc:
                 raise ValueError(str(exc)) from None
         return value
@@ -160,6 +162,10 @@ class RegisterResponse(BaseModel):
         description="the refinement (extra field): T0, its support, "
         "whether it was kept, the hypotheses; null when stage 2 did not run",
     )
+    cloud_up: list[float] | None = Field(
+        None, description="the unit up direction of the cloud's frame the registration ran with (extra "
+        "field; only when options.cloud_up was given: the one given, or the one \"auto\" chose)"
+    )  # fmt: skip
     timings_ms: dict[str, float | None]
     model: ModelInfo
 

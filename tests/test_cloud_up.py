@@ -4,6 +4,7 @@ service turn a cloud of another up axis to stand z-up and turn the results back.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -92,6 +93,53 @@ def test_register_with_up_turns_in_and_back():
     same = register_with_up(register, cloud, None, None)
     np.testing.assert_array_equal(seen["points"], cloud)
     np.testing.assert_array_equal(same.final.points, cloud[:5])
+
+
+def test_up_candidates_are_the_six_axes_for_auto():
+    ups = geometry.up_candidates(" Auto ")
+    assert len({tuple(u) for u in ups}) == 6 and all(sorted(np.abs(u)) == [0, 0, 1] for u in ups)
+    assert np.array_equal(ups[0], [0, 0, 1])  # ties keep the models' own frame
+    assert [u.tolist() for u in geometry.up_candidates("-y")] == [[0.0, -1.0, 0.0]]
+    with pytest.raises(GripInputError, match="--cloud-up"):
+        geometry.up_candidates("autox", "--cloud-up")
+
+
+def test_auto_up_keeps_the_best_supported_axis_and_sums_the_timings():
+    """cloud_up "auto": the engine runs at each of the six axes; the run with the most inliers among the
+    accepted ones is returned, exactly as cloud_up with that axis gives it, with the summed timings."""
+    from grip.runtime.pipeline import Registration, register_with_up
+
+    rng = np.random.default_rng(1)
+    cloud = rng.uniform(-1.0, 0.5, size=(200, 3)).astype(np.float32)
+    cloud[:, 1] += 2.5  # a y-up frame: only turned by up "+y" do the points stand high on z
+    tried = []
+
+    def register(points, pose, accept_from=1.0):
+        tried.append(points)
+        reg = _fake_registration(points, pose)
+        high = int((points[:, 2] > accept_from).sum())
+        final = dataclasses.replace(reg.final, num_inliers=high)
+        return Registration(final, final, pose, False, high > 0, None if high else "no support",
+                            {"stage1": 10.0, "total": 25.0, "splat": None})  # fmt: skip
+
+    reg = register_with_up(register, cloud, None, "auto")
+    assert len(tried) == 6 and reg.cloud_up == (0.0, 1.0, 0.0) and reg.success
+    direct = register_with_up(register, cloud, None, "+y")
+    assert direct.cloud_up == (0.0, 1.0, 0.0)
+    np.testing.assert_array_equal(reg.final.points, direct.final.points)
+    np.testing.assert_allclose(reg.final.T_camera_from_cloud, direct.final.T_camera_from_cloud)
+    assert (reg.timings_ms["stage1"], reg.timings_ms["total"], reg.timings_ms["splat"]) == (60.0, 150.0, None)
+    assert direct.timings_ms["total"] == 25.0
+    # none accepted: the run with the most inliers, reported as failed
+    none = register_with_up(lambda p, t: register(p, t, accept_from=9.0), cloud, None, "auto")
+    assert not none.success and none.cloud_up == (0.0, 0.0, 1.0)  # all tie at 0: the first axis
+
+
+def test_auto_up_is_not_an_eval_option(bench):
+    from grip.data.benchmark import up_pairs
+
+    with pytest.raises(GripInputError, match="auto chooses the up axis per registration"):
+        up_pairs(load_pairs(bench, "test"), "auto")
 
 
 @pytest.mark.torch

@@ -206,13 +206,18 @@ def test_hypotheses_option_reaches_the_engine(client, pair, monkeypatch):
 
 
 def test_cloud_up_option_reaches_the_engine(client, pair, monkeypatch):
-    """options.cloud_up (an axis or three numbers) is passed to Registrar.register (default None); a bad one
-    is a 422 naming the field; the OpenAPI form documents it."""
+    """options.cloud_up (an axis, three numbers or "auto") is passed to Registrar.register (default None) and
+    the response names the up it ran with (absent without the option); a bad one is a 422 naming the field;
+    the OpenAPI form documents it."""
     seen = _spy_on_register(client, monkeypatch, "cloud_up")
-    assert _post(client, pair, options='{"cloud_up": "-y"}').status_code == 200
+    r = _post(client, pair, options='{"cloud_up": "-y"}')
+    assert r.status_code == 200 and r.json()["cloud_up"] == [0.0, -1.0, 0.0]
     assert _post(client, pair, options='{"cloud_up": [0, 1, 0]}').status_code == 200
-    assert _post(client, pair).status_code == 200
-    assert seen == ["-y", [0.0, 1.0, 0.0], None]
+    r = _post(client, pair)
+    assert r.status_code == 200 and "cloud_up" not in r.json()
+    r = _post(client, pair, options='{"cloud_up": "auto"}')
+    assert r.status_code == 200 and sorted(np.abs(r.json()["cloud_up"])) == [0.0, 0.0, 1.0]
+    assert seen == ["-y", [0.0, 1.0, 0.0], None, "auto"]
     for bad in ('{"cloud_up": "up"}', '{"cloud_up": [0, 0, 0]}', '{"cloud_up": [1, 2]}', '{"cloud_up": 3}'):
         r = _post(client, pair, options=bad)
         assert_error(r, 422, "invalid_input")

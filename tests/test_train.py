@@ -448,6 +448,35 @@ def test_mix_appends_the_second_benchmarks_pairs_at_its_share(cfg, tmp_path):
             dataclasses.replace(pooled_cfg.train, **bad)
 
 
+def test_real_bench_adds_only_its_train_pairs_at_its_own_share(cfg, tmp_path):
+    """train.real_bench / real_share: the real benchmark's train pairs (never its val / test frames) join at
+    their own share beside mix_share's; the shares must leave the main benchmark some."""
+    from grip.data.toy import write_toy_bench
+    from grip.errors import GripInputError
+    from model.data import PairDataset
+
+    main = write_toy_bench(tmp_path / "main", {"train": 2, "val": 1, "test": 1}, 128, 160)
+    rooms = write_toy_bench(tmp_path / "rooms", {"train": 2, "val": 2, "test": 2}, 128, 160)
+    real = write_toy_bench(tmp_path / "real", {"train": 1, "val": 1, "test": 1}, 128, 160)
+    shares = {"mix_bench": str(rooms), "mix_splits": ("train", "val", "test"), "mix_share": 0.6,
+              "real_bench": (str(real),), "real_share": 0.2}  # fmt: skip
+    ds = PairDataset(main, "train", cfg.replace(train=dataclasses.replace(cfg.train, **shares)), train=True)
+    assert (len(ds), ds.mixed, ds.real) == (10, 6, 2)
+    assert [p.image.parent.parent.name for p in ds.pairs] == ["main"] * 2 + ["rooms"] * 6 + ["real"] * 2
+    assert {p.image.name[:4] for p in ds.pairs[-2:]} == {"trai"}  # the real val / test frames stay out
+    assert {p.image.name[:4] for p in ds.pairs[2:8]} == {"trai", "val-", "test"}
+    only_real = PairDataset(main, "train", cfg.replace(train=dataclasses.replace(
+        cfg.train, real_bench=str(real), real_share=0.5)), train=True)  # fmt: skip
+    assert (len(only_real), only_real.mixed, only_real.real) == (4, 0, 2)
+    for bad in (
+        {"real_share": 0.5},
+        {"real_bench": (), "real_share": 0.1},
+        {"real_bench": str(real), "real_share": 0.4, "mix_bench": str(rooms), "mix_share": 0.6},
+    ):
+        with pytest.raises(GripInputError, match="real_"):
+            dataclasses.replace(cfg.train, **bad)
+
+
 def test_pool_indices_cover_the_pool_once_before_repeating():
     from model.data import pool_indices
 

@@ -59,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "reported (default 1)")  # fmt: skip
     parser.add_argument("--cloud-up", default=None, metavar="AXIS",
                         help="the up direction of the cloud's frame when it is not +z (an axis such as -y, "
-                             "or a,b,c): the models were trained on z-up clouds")  # fmt: skip
+                             "or a,b,c): the models were trained on z-up clouds; auto: try the six axes, "
+                             "keep the best supported (six times the cost)")  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="write the whole response JSON here")
     parser.add_argument("--viz", type=Path, default=None, metavar="OUT.png",
                         help="draw the projected cloud and the correspondences over the image")  # fmt: skip
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     t = time.perf_counter()
     check_hypotheses(args.hypotheses, "--hypotheses")
     if args.cloud_up is not None:
-        geometry.parse_up(args.cloud_up, "--cloud-up")
+        geometry.up_candidates(args.cloud_up, "--cloud-up")
     K = io.parse_intrinsics(args.intrinsics, "--intrinsics")
     initial_pose = None if args.initial_pose is None else io.read_pose(args.initial_pose, "initial pose")
     rgb = cloud = None

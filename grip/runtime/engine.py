@@ -162,12 +162,14 @@ class Registrar:
         an initial_pose is one hypothesis). ``cloud_up``: the up direction of the cloud's frame (an axis
         such as "-y", or three numbers; grip.geometry.parse_up) when it is not +z: the cloud is turned to
         stand z-up, as the models were trained, and the results are turned back, so poses and points stay
-        in the cloud's frame (None: the cloud as given). Bad inputs raise GripInputError."""
-        t0 = time.perf_counter()
+        in the cloud's frame (None: the cloud as given); "auto" tries the six axis directions and keeps the
+        best supported (six times the cost; the result's ``cloud_up`` says which). Bad inputs raise
+        GripInputError."""
         initial_pose = check_initial_pose(initial_pose)
         hypotheses = check_hypotheses(hypotheses)
 
         def run(points: np.ndarray, pose: np.ndarray | None) -> Registration:
+            t0 = time.perf_counter()  # per run: cloud_up "auto" runs six times and sums the timings
             prep = preprocess.prepare(image_rgb, points, K, self.spec, source=source, workers=self.workers)
             timings = {"preprocess": 1000.0 * (time.perf_counter() - t0)}
             return self.register_prepared(prep, pose, solver=solver, seed=seed, stage=stage, timings=timings,

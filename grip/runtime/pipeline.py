@@ -371,6 +371,7 @@ class Registration:
     hypotheses: int = 1  # T0 hypotheses stage 2 refined (0: stage 2 did not run)
     chosen_hypothesis: int = 0  # the one whose result this is (0-based; 0 = stage 1's best pose)
     runs: list[StageResult] = field(default_factory=list)  # stage 2's result per hypothesis ([] if none ran)
+    cloud_up: tuple[float, float, float] | None = None  # the cloud frame's up it ran with (None: as given)
 
     @property
     def T_camera_from_cloud(self) -> np.ndarray | None:
@@ -439,12 +440,25 @@ def register_with_up(
 ) -> Registration:  # fmt: skip
     """``register(cloud, initial_pose)`` with the cloud turned to stand z-up when ``cloud_up`` (the up
     direction of its frame, grip.geometry.parse_up) is given, and the result turned back into the cloud's
-    frame (:func:`unturn_registration`); None: ``register`` as it is."""
+    frame (:func:`unturn_registration`); None: ``register`` as it is. ``cloud_up`` "auto" registers at each of
+    the six axis directions (grip.geometry.AUTO_UPS) and keeps the accepted result with the most inliers (else
+    the one with the most inliers), its timings the sums over all six. The result records the up it used."""
     if cloud_up is None:
         return register(cloud, initial_pose)
-    R = geometry.up_rotation(geometry.parse_up(cloud_up))
-    turned = geometry.transform_points(geometry.make_pose(R, np.zeros(3)), io.validate_points(cloud, source))
-    return unturn_registration(register(turned, geometry.turned_pose(initial_pose, R)), R)
+    ups = geometry.up_candidates(cloud_up)
+    cloud = io.validate_points(cloud, source)
+    regs = []
+    for up in ups:
+        R = geometry.up_rotation(up)
+        turned = geometry.transform_points(geometry.make_pose(R, np.zeros(3)), cloud)
+        reg = unturn_registration(register(turned, geometry.turned_pose(initial_pose, R)), R)
+        regs.append(dataclasses.replace(reg, cloud_up=tuple(float(x) for x in up)))
+    if len(regs) == 1:
+        return regs[0]
+    best = max(range(len(regs)), key=lambda i: (regs[i].success, regs[i].num_inliers))  # the first of ties
+    timings = {k: None if all(r.timings_ms.get(k) is None for r in regs)
+               else sum(r.timings_ms.get(k) or 0.0 for r in regs) for k in TIMING_KEYS}  # fmt: skip
+    return dataclasses.replace(regs[best], timings_ms=timings)
 
 
 def check_initial_pose(initial_pose: np.ndarray | None, source: str = "initial_pose") -> np.ndarray | None:

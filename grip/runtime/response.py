@@ -5,15 +5,16 @@ checkpoint), ``grip eval``'s per-pair poses and the HTTP service all call :func:
      "quaternion_wxyz"} | null, "num_correspondences", "num_inliers", "inlier_ratio",
      "correspondences": {"pixels", "points", "scores", "inlier"}, "stage1": {"pose", "num_correspondences",
      "num_inliers"} | null, "stage2": {"initial_pose", "initial_pose_inliers", "kept_initial_pose",
-     "hypotheses", "chosen_hypothesis"} | null, "timings_ms": {grip.runtime.pipeline.TIMING_KEYS}, "model":
-     {"name", "version", "sha256", "stage"}}
+     "hypotheses", "chosen_hypothesis"} | null, "cloud_up" (only with the option), "timings_ms":
+     {grip.runtime.pipeline.TIMING_KEYS}, "model": {"name", "version", "sha256", "stage"}}
 
 ``pose`` is null unless the registration passed the acceptance rule (docs/engine.md); ``num_inliers`` and
 ``inlier_ratio`` are those of the final PnP either way. ``stage1`` is stage 1's PnP (T0), null when an
 initial pose was given. ``stage2`` (an extra beside DESIGN §5's fields; null when stage 2 did not run) is
 the T0 the reported result was refined from, its inliers on stage 2's correspondences, whether it was kept
 as the pose (grip.runtime.pipeline.keep_initial_pose), and how many T0 hypotheses stage 2 refined / which one
-won.
+won. ``cloud_up`` (an extra, present when the request gave the option) is the unit up direction of the cloud's
+frame the registration ran with: the one given, or the one "auto" chose.
 """
 
 from __future__ import annotations
@@ -99,6 +100,8 @@ def registration_json(
         out["correspondences"] = correspondences_json(reg.final, max_correspondences)
     out["stage1"] = stage_summary(reg.stage1)
     out["stage2"] = stage2_summary(reg)
+    if reg.cloud_up is not None:
+        out["cloud_up"] = [round(float(x), 6) for x in reg.cloud_up]
     out["timings_ms"] = {k: None if v is None else round(float(v), 3) for k, v in timings.items()}
     out["model"] = dict(reg.model)
     return out

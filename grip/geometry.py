@@ -233,10 +233,15 @@ UP_AUTO = "auto"
 AUTO_UPS = ("+z", "-y", "+y", "-z", "+x", "-x")
 
 
+def is_auto_up(spec: object) -> bool:
+    """``cloud_up`` asks for the up axis to be found ("auto", any case)."""
+    return isinstance(spec, str) and spec.strip().lower() == UP_AUTO
+
+
 def up_candidates(spec: object, source: str = "cloud_up") -> list[np.ndarray]:
     """The up directions a registration with ``cloud_up`` = ``spec`` tries: the six axes (:data:`AUTO_UPS`)
     for "auto", else the one :func:`parse_up` gives; each a unit (3,) float64."""
-    if isinstance(spec, str) and spec.strip().lower() == UP_AUTO:
+    if is_auto_up(spec):
         return [parse_up(axis) for axis in AUTO_UPS]
     return [parse_up(spec, source)]
 

@@ -126,7 +126,7 @@ def up_pairs(pairs: list[Pair], cloud_up: str | None, source: str = "--cloud-up"
     ``cloud_up`` as its up direction stand z-up; unchanged when None."""
     if cloud_up is None:
         return pairs
-    if str(cloud_up).strip().lower() == geometry.UP_AUTO:
+    if geometry.is_auto_up(cloud_up):
         raise GripInputError(source, "auto chooses the up axis per registration (grip register, the service); "
                              "an evaluation turns every pair by one given axis", field="cloud_up")  # fmt: skip
     return turned_pairs(pairs, geometry.up_rotation(geometry.parse_up(cloud_up, source)))

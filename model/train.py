@@ -389,13 +389,21 @@ def epoch_order(
 class CsvLog:
     """``log.csv``: a new file with a header unless ``append`` and the file exists (then its own header's
     columns are kept, so a run resumed by a newer trainer with more fields stays aligned); flushed after each
-    row."""
+    row. ``after_step``: on append, the rows of later steps are dropped first (a run resumed from its last
+    checkpoint replays them)."""
 
-    def __init__(self, path: Path, fields: list[str], append: bool):
+    def __init__(self, path: Path, fields: list[str], append: bool, after_step: int | None = None):
         new = not path.is_file() or not append
         if not new:
             with open(path, newline="") as fh:
-                fields = next(csv.reader(fh), None) or fields
+                rows = list(csv.reader(fh))
+            fields = rows[0] if rows and rows[0] else fields
+            if after_step is not None and "step" in fields:
+                at = fields.index("step")
+                kept = [r for r in rows[1:] if len(r) > at and r[at].isdigit() and int(r[at]) <= after_step]
+                if len(kept) < len(rows) - 1:
+                    with open(path, "w", newline="") as fh:
+                        csv.writer(fh).writerows([fields, *kept])
         self.file = open(path, "w" if new else "a", newline="")
         self.csv = csv.DictWriter(self.file, fieldnames=fields, extrasaction="ignore")
         if new:
@@ -407,6 +415,17 @@ class CsvLog:
 
     def close(self) -> None:
         self.file.close()
+
+
+def drop_jsonl_after(path: Path, step: int) -> None:
+    """Remove the lines of ``path`` (JSONL with a "step" field) after ``step``: a resumed run validates those
+    steps again."""
+    if not path.is_file():
+        return
+    lines = path.read_text().splitlines()
+    kept = [ln for ln in lines if ln.strip() and json.loads(ln).get("step", 0) <= step]
+    if len(kept) < len(lines):
+        path.write_text("".join(ln + "\n" for ln in kept))
 
 
 def _summary_writer(out: Path) -> Any:
@@ -471,7 +490,13 @@ def _train_epochs(
     optimizer = stage.optimizer
     params = [p for g in optimizer.param_groups for p in g["params"]]
     writer = _summary_writer(out) if tensorboard and dist_info.main else None
-    log = CsvLog(out / "log.csv", stage.log_fields, append=resume) if dist_info.main else None
+    log = None
+    if dist_info.main:
+        log = CsvLog(
+            out / "log.csv", stage.log_fields, append=resume, after_step=state.step if resume else None
+        )
+        if resume:
+            drop_jsonl_after(out / "val.jsonl", state.step)
     n_acc = tc.accumulate  # pairs per optimizer step and rank
     steps_per_epoch = max(1, (tc.steps_per_epoch or len(train_set)) // dist_info.world // n_acc)
     t_start = time.time()

@@ -19,7 +19,7 @@ from model.config import load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
-from model.train import LOG_FIELDS, Stage1Training, target_tensors  # noqa: E402
+from model.train import LOG_FIELDS, CsvLog, Stage1Training, drop_jsonl_after, target_tensors  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -520,3 +520,23 @@ def test_sample_coverage_counts_the_trainers_draws():
     drawn, distinct = cov.distinct_draws(20, 8, 2, 5, 2, 3, "sweep")
     assert (drawn, distinct) == (20, 20)
     assert cov.distinct_draws(20, 8, 2, 5, 2, 3, "permutation")[1] < 20
+
+
+def test_a_resumed_run_drops_the_log_rows_and_validations_after_its_checkpoint(tmp_path):
+    """Resumed from step 2, a run replays steps 3-4: their old log.csv rows and val.jsonl lines go."""
+    path = tmp_path / "log.csv"
+    log = CsvLog(path, ["step", "loss"], append=False)
+    for step in range(1, 5):
+        log.write({"step": step, "loss": 1.0 / step})
+    log.close()
+    log = CsvLog(path, ["step", "loss", "new_field"], append=True, after_step=2)
+    log.write({"step": 3, "loss": 0.5})
+    log.close()
+    lines = path.read_text().splitlines()
+    assert lines[0] == "step,loss"  # the file's own columns are kept
+    assert [ln.split(",")[0] for ln in lines[1:]] == ["1", "2", "3"]
+    assert lines[3] == "3,0.5"
+    val = tmp_path / "val.jsonl"
+    val.write_text("".join(json.dumps({"step": k, "IR": k / 10}) + "\n" for k in (2, 4)))
+    drop_jsonl_after(val, 3)
+    assert [json.loads(ln)["step"] for ln in val.read_text().splitlines()] == [2]

@@ -490,13 +490,13 @@ def _train_epochs(
     optimizer = stage.optimizer
     params = [p for g in optimizer.param_groups for p in g["params"]]
     writer = _summary_writer(out) if tensorboard and dist_info.main else None
-    log = None
-    if dist_info.main:
-        log = CsvLog(
-            out / "log.csv", stage.log_fields, append=resume, after_step=state.step if resume else None
-        )
-        if resume:
-            drop_jsonl_after(out / "val.jsonl", state.step)
+    log = (
+        CsvLog(out / "log.csv", stage.log_fields, append=resume, after_step=state.step)
+        if dist_info.main
+        else None
+    )
+    if resume and dist_info.main:
+        drop_jsonl_after(out / "val.jsonl", state.step)
     n_acc = tc.accumulate  # pairs per optimizer step and rank
     steps_per_epoch = max(1, (tc.steps_per_epoch or len(train_set)) // dist_info.world // n_acc)
     t_start = time.time()

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from grip.allocator import tune_malloc
 from grip.errors import GripInputError
 from grip.runtime.evaluation import (
     SOLVERS,
@@ -38,6 +39,7 @@ __all__ = ["merge", "parse_noise", "run_checkpoint"]
 
 
 def run_checkpoint(args: argparse.Namespace) -> int:
+    tune_malloc()  # keep freed memory in the process: ~25 % faster torch CPU steps (grip.allocator)
     import torch
     from tqdm import tqdm
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from grip.allocator import tune_malloc
 from grip.errors import GripInputError
 
 if TYPE_CHECKING:
@@ -83,6 +84,7 @@ def resolve_config(args: argparse.Namespace) -> ModelConfig:
 def run(args: argparse.Namespace) -> int:
     # a missing package of the train extra (torch, ...) raises ModuleNotFoundError here, which grip.cli
     # reports by name; a missing module of the project itself is a bug and surfaces as it is
+    tune_malloc()  # keep freed memory in the process: ~25 % faster torch CPU steps (grip.allocator)
     import torch
 
     if args.threads:

@@ -215,6 +215,10 @@ class TrainConfig:
     num_workers: int = 0
     steps_per_epoch: int | None = None  # None: one pass over the training pairs
     val_pairs: int | None = None  # None: the whole val split
+    # where the periodic validation draws its pairs: val_split of val_bench (None: the training benchmark),
+    # e.g. the test split of a benchmark of rooms no run trains on (held-out rooms, session 23)
+    val_bench: str | None = None
+    val_split: str = "val"
     max_hours: float | None = None  # stop (after a checkpoint) when this much wall time has passed
     log_every: int = 10
     save_every: int = 200  # steps between 'last' checkpoints inside an epoch
@@ -277,6 +281,11 @@ class TrainConfig:
         if self.epoch_sampling not in ("sweep", "permutation"):
             raise GripInputError("config", "train.epoch_sampling must be 'sweep' or 'permutation', "
                                  f"got {self.epoch_sampling!r}", field="epoch_sampling")  # fmt: skip
+        if self.val_split not in ("train", "val", "test"):
+            raise GripInputError("config", "train.val_split must be 'train', 'val' or 'test', "
+                                 f"got {self.val_split!r}", field="val_split")  # fmt: skip
+        if self.val_bench is not None and not self.val_bench:
+            raise GripInputError("config", "train.val_bench names no benchmark", field="val_bench")
         if self.mix_bench is not None and not self.mix_bench:
             raise GripInputError("config", "train.mix_bench names no benchmark", field="mix_bench")
         if not self.mix_splits or not set(self.mix_splits) <= {"train", "val", "test"}:

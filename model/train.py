@@ -344,14 +344,16 @@ def restore_state(last: Path, net: nn.Module, optimizer: torch.optim.Optimizer) 
 
 
 def load_val_set(bench: str | Path, cfg: ModelConfig) -> PairDataset | None:
-    """The val split (evaluation samples), or None (logged) when the benchmark has none or it is empty."""
+    """The validation pairs (evaluation samples): ``train.val_split`` of ``train.val_bench``, or of ``bench``
+    when no val_bench is set; None (logged) when that split is missing or empty."""
+    source, split = cfg.train.val_bench or bench, cfg.train.val_split
     try:
-        val_set = PairDataset(bench, "val", cfg, train=False)
+        val_set = PairDataset(source, split, cfg, train=False)
     except GripInputError:
-        _log("no val split: validation skipped")
+        _log(f"no {split} split in {source}: validation skipped")
         return None
     if len(val_set) == 0:
-        _log("the val split has no pairs: validation skipped")
+        _log(f"the {split} split of {source} has no pairs: validation skipped")
         return None
     return val_set
 

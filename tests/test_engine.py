@@ -561,3 +561,32 @@ def test_select_bundle_writes_the_winner_with_its_record(bundles, tmp_path):
     assert bundle.manifest["selection"]["file"] == SELECTION and bundle.stages == 1
     write_default(out, out, {"chosen": "y"})  # re-selecting the incumbent onto itself
     assert json.loads((out / SELECTION).read_text()) == {"chosen": "y"} and load_bundle(out).stages == 1
+
+
+def test_select_bundle_reuses_a_cached_evaluation_only_while_bundle_and_arguments_match(bundles, tmp_path):
+    """tools.select_bundle --cache: a candidate evaluated before is not evaluated again; another shard, or a
+    changed manifest, is."""
+    from tools.select_bundle import cached_evaluate, eval_args
+
+    calls = []
+
+    def fake(name, args, out):
+        calls.append(args)
+        return {"mean": {"RR": float(len(calls))}}
+
+    bundle = bundles["stage1"][1]
+    args = eval_args(bundle, "data/bench", ["r-1"], "0/4")
+    first = cached_evaluate("a", bundle, args, tmp_path / "0.json", tmp_path / "cache", fake)
+    assert cached_evaluate("a", bundle, args, tmp_path / "0.json", tmp_path / "cache", fake) == first
+    assert len(calls) == 1
+    other = eval_args(bundle, "data/bench", ["r-1"], "0/16")
+    rr = cached_evaluate("a", bundle, other, tmp_path / "0.json", tmp_path / "cache", fake)["mean"]["RR"]
+    assert rr == 2
+    copy = tmp_path / "copy"
+    shutil.copytree(bundle, copy)
+    moved = eval_args(copy, "data/bench", ["r-1"], "0/16")
+    assert cached_evaluate("a", copy, moved, tmp_path / "0.json", tmp_path / "cache", fake)["mean"]["RR"] == 2
+    manifest = json.loads((copy / "manifest.json").read_text())
+    (copy / "manifest.json").write_text(json.dumps({**manifest, "note": "changed"}))
+    assert cached_evaluate("a", copy, moved, tmp_path / "0.json", tmp_path / "cache", fake)["mean"]["RR"] == 3
+    assert cached_evaluate("a", copy, moved, tmp_path / "0.json", None, fake)["mean"]["RR"] == 4

@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 from grip.cli import main  # noqa: E402
 from grip.data.toy import toy_pair  # noqa: E402
 from grip.errors import GripInputError  # noqa: E402
-from model.config import load_config  # noqa: E402
+from model.config import TrainConfig, load_config  # noqa: E402
 from model.data import prepare_sample  # noqa: E402
 from model.inference import torch_inputs  # noqa: E402
 from model.stage1 import Stage1Net  # noqa: E402
@@ -344,6 +344,23 @@ def test_an_empty_val_split_skips_validation_instead_of_failing_after_training(c
     assert load_val_set(bench, cfg) is None
     full = write_toy_bench(tmp_path / "full", {"train": 1, "val": 1}, 64, 80)
     assert len(load_val_set(full, cfg)) == 1
+
+
+def test_validation_can_draw_from_another_benchmarks_split(cfg, tmp_path):
+    """train.val_bench / val_split: the periodic validation on held-out rooms (another benchmark's test
+    split) instead of the training benchmark's val split."""
+    from grip.data.toy import write_toy_bench
+    from model.train import load_val_set
+
+    bench = write_toy_bench(tmp_path / "bench", {"train": 1, "val": 1}, 64, 80)
+    rooms = write_toy_bench(tmp_path / "rooms", {"train": 1, "val": 0, "test": 2}, 64, 80)
+    held_out = cfg.replace(train=dataclasses.replace(cfg.train, val_bench=str(rooms), val_split="test"))
+    val_set = load_val_set(bench, held_out)
+    assert len(val_set) == 2 and val_set.bench == rooms
+    no_val = cfg.replace(train=dataclasses.replace(cfg.train, val_bench=str(rooms)))  # its val split is empty
+    assert load_val_set(bench, no_val) is None
+    with pytest.raises(GripInputError, match="val_split"):
+        TrainConfig(val_split="holdout")
 
 
 class _Pairs(torch.utils.data.Dataset):

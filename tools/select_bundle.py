@@ -1,8 +1,8 @@
 """Choose the shipped bundle by the rule of issue 27 and write it to ``weights/default.bundle``.
 
     python -m tools.select_bundle --candidate NAME=BUNDLE_DIR [--candidate ...] --bench data/synth-c1 \\
-        [--shard 0/16] [--jobs 2] [--out weights/default.bundle] --synth "grip data synth ..." \\
-        --prepare "grip data prepare ..."
+        [--shard 0/16] [--jobs 2] [--out weights/default.bundle] [--cache DIR] \\
+        --synth "grip data synth ..." --prepare "grip data prepare ..."
 
 The rule: of the candidate bundles, the one with the best RR@10 cm, then IR, on the benchmark's test rooms
 (the scenes of the test split that the train split never shows), measured by ``grip eval --bundle`` on the
@@ -70,6 +70,34 @@ def _evaluate(name: str, args: list[str], out: Path) -> dict[str, Any]:
     return json.loads(out.read_text())
 
 
+def cache_key(bundle: str | Path, args: list[str]) -> str:
+    """What a cached evaluation must match: the bundle's manifest (it lists every file's sha256) and the
+    eval arguments with the bundle's path left out (a candidate may be evaluated from another folder)."""
+    import hashlib
+
+    manifest = (Path(bundle) / "manifest.json").read_bytes()
+    rest = [a for a in args if a != str(bundle)]
+    return hashlib.sha256(manifest + json.dumps(rest).encode()).hexdigest()
+
+
+def cached_evaluate(
+    name: str, bundle: str | Path, args: list[str], out: Path, cache: Path | None, evaluate: Any = _evaluate
+) -> dict[str, Any]:
+    """``evaluate(name, args, out)``, or the evaluation kept in ``cache/NAME.json`` when its key (cache_key)
+    is this one's; a new evaluation is kept there. ``cache`` None: always evaluate."""
+    key = cache_key(bundle, args)
+    kept = cache / f"{name}.json" if cache is not None else None
+    if kept is not None and kept.is_file():
+        record = json.loads(kept.read_text())
+        if record.get("key") == key:
+            return record["eval"]
+    ev = evaluate(name, args, out)
+    if kept is not None:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        kept.write_text(json.dumps({"key": key, "args": args, "eval": ev}) + "\n")
+    return ev
+
+
 def write_default(winner_dir: Path, out: Path, selection: dict[str, Any]) -> None:
     """Copy the winner's manifest and listed files to ``out``; add ``selection.json`` to the manifest."""
     from grip.runtime.bundle import load_bundle, sha256_file
@@ -98,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shard", default="0/16", help="grip eval --shard over the test rooms' pairs")
     parser.add_argument("--jobs", type=int, default=2, help="candidates evaluated at once (one thread each)")
     parser.add_argument("--out", type=Path, default=Path("weights/default.bundle"))
+    parser.add_argument("--cache", type=Path, default=None, help="keep each candidate's evaluation here, "
+                        "reused while its bundle and eval arguments stay the same")  # fmt: skip
     parser.add_argument("--synth", required=True, help="the grip data synth command that rendered the bench")
     parser.add_argument("--prepare", required=True, help="the grip data prepare command that built the bench")
     args = parser.parse_args(argv)
@@ -115,8 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max(1, args.jobs)) as pool:
         jobs = {
             name: pool.submit(
-                _evaluate, name, eval_args(path, args.bench, rooms, args.shard), Path(tmp) / f"{i}.json"
-            )  # fmt: skip
+                cached_evaluate,
+                name,
+                path,
+                eval_args(path, args.bench, rooms, args.shard),
+                Path(tmp) / f"{i}.json",
+                args.cache,
+            )
             for i, (name, path) in enumerate(candidates)
         }
         evals = {name: job.result() for name, job in jobs.items()}

@@ -3,8 +3,9 @@
     python -m tools.steptime --config configs/cpu-small.yaml --threads 1 [--bench BENCH] [--steps 8]
 
 Prints the parameter count, the pyramid sizes and the median forward and forward+backward+Adam times
-(the first step is a warm-up and not counted). Neighbour limits not in the config are calibrated on the
-measured pair.
+(the first step is a warm-up and not counted), with glibc malloc tuned as ``grip train`` tunes it
+(``grip.allocator``; ``GRIP_MALLOC=default`` for glibc's defaults). Neighbour limits not in the config
+are calibrated on the measured pair.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=8)
     args = parser.parse_args(argv)
 
+    from grip.allocator import tune_malloc
+
+    tuned = tune_malloc()  # as grip train does (GRIP_MALLOC=default: glibc's defaults)
     import torch
 
     torch.set_num_threads(args.threads)
@@ -80,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         "step_s": round(float(np.median(full[1:])), 4),
         "data_prep_s": round(prep, 4),
         "pair": "bench" if args.bench else "toy",
+        "malloc_tuned": tuned,
     }
     print(json.dumps(report))
     return 0

@@ -187,6 +187,24 @@ def test_written_poses_have_handheld_steps(dataset: Path):
         assert np.all((dt >= STEP_T[0]) & (dt <= STEP_T[1])) and np.all((dr >= STEP_R[0]) & (dr <= STEP_R[1]))
 
 
+def test_extra_textures_widen_only_the_training_rooms_bank():
+    """--extra-textures N: N more procedural variants per kind for training rooms, never a test texture;
+    test rooms and N = 0 build the rooms they built before."""
+    test = {s.name for s in tx.texture_specs() if s.split == "test"}
+    base, more = set(tx.textures_for("train", "wall")), set(tx.textures_for("train", "wall", 20))
+    assert base < more and not more & test
+    assert {tx.texture_split(n) for n in more - base} == {"train"}
+    assert tx.get_texture("wood-30").shape == (tx.TEX_SIZE, tx.TEX_SIZE)
+    names = {n for i in range(4) for n in build_scene(5, i, test_every=5, extra_textures=40).texture_names()}
+    variants = {int(n.rsplit("-", 1)[1]) for n in names if n not in tx.PHOTOS}
+    assert max(variants) >= tx.EXTRA_VARIANT_START and not names & test
+    test_room = build_scene(5, 4, extra_textures=40)
+    assert test_room.role == "test" and test_room.texture_names() == build_scene(5, 4).texture_names()
+    assert build_scene(5, 0, extra_textures=0).summary() == build_scene(5, 0).summary()
+    with pytest.raises(GripInputError, match="extra-textures"):
+        tx.train_variants(-1)
+
+
 def test_texture_splits_are_disjoint_and_test_scenes_use_test_textures(dataset: Path):
     specs = tx.texture_specs()
     train = {s.name for s in specs if s.split == "train"}

@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "surface's pixel, falling to 0 at linear albedo 0.08 (0 = off, e.g. 0.6)")  # fmt: skip
     parser.add_argument("--only", default=None, metavar="I,J,...",
                         help="render only these scene indices (identical files)")  # fmt: skip
+    parser.add_argument("--extra-textures", type=int, default=0, metavar="N", help="N more procedural "
+                        "variants of every texture kind for the training rooms (0 = off; test rooms keep "
+                        "the test textures)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -67,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         only=parse_only(args.only),
         motion_blur=args.motion_blur,
         dark_holes=args.dark_holes,
+        extra_textures=args.extra_textures,
     )
     print(f"wrote {len(dirs)} scene(s) x {args.sequences} sequence(s) x {args.frames} frame(s) to {args.out}")
     return 0

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from grip.data.synth import sensor
+from grip.data.synth import textures as tx
 from grip.data.synth.clutter import LEVELS
 from grip.data.synth.render import Renderer, cast
 from grip.data.synth.parts import Scene
@@ -68,10 +69,12 @@ def _seed_of(*keys: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(k) for k in keys])
 
 
-def build_scene(seed: int, index: int, test_every: int = 5, clutter: int = DEFAULT_CLUTTER) -> Scene:
+def build_scene(
+    seed: int, index: int, test_every: int = 5, clutter: int = DEFAULT_CLUTTER, extra_textures: int = 0
+) -> Scene:
     role = scene_role(index, test_every)
     scene_seed = int(_seed_of(seed, index).generate_state(1)[0])
-    return make_scene(scene_seed, scene_name(index), role, clutter)
+    return make_scene(scene_seed, scene_name(index), role, clutter, extra_textures)
 
 
 def _view_check(check: Renderer):
@@ -155,8 +158,8 @@ def render_sequence(
 
 
 def _write_sequence(job: tuple) -> int:
-    out_dir, seed, index, seq, frames, size, test_every, clutter, realism, progress_queue = job
-    scene = build_scene(seed, index, test_every, clutter)
+    out_dir, seed, index, seq, frames, size, test_every, clutter, extra, realism, progress_queue = job
+    scene = build_scene(seed, index, test_every, clutter, extra)
     poses = sequence_poses(scene, seed, index, seq, frames)
     seq_dir = Path(out_dir) / scene.name / f"seq-{seq:02d}"
     seq_dir.mkdir(parents=True, exist_ok=True)
@@ -181,9 +184,10 @@ def _write_scene_files(
     size: tuple[int, int],
     clutter: int,
     realism: dict[str, float] | None = None,
+    extra_textures: int = 0,
 ) -> None:
     """The room's intrinsics, splits and scene.json; ``realism``: the sensor options that are on
-    (render_sequence's motion_blur / dark_holes), recorded in scene.json."""
+    (render_sequence's motion_blur / dark_holes) and ``extra_textures`` when > 0, recorded in scene.json."""
     realism = realism or {}
     sdir = out_dir / scene.name
     sdir.mkdir(parents=True, exist_ok=True)
@@ -220,6 +224,8 @@ def _write_scene_files(
         meta["motion_blur"] = {"shutter": float(realism["motion_blur"]), "subframes": MOTION_SUBFRAMES}
     if realism.get("dark_holes"):
         meta["dark_holes"] = {"strength": float(realism["dark_holes"]), "albedo_below": sensor.DARK_ALBEDO}
+    if extra_textures and scene.role != "test":
+        meta["extra_textures"] = int(extra_textures)
     body = ",\n".join(f" {json.dumps(k)}: {json.dumps(meta[k])}" for k in sorted(meta))
     (sdir / "scene.json").write_text("{\n" + body + "\n}\n")
 
@@ -250,6 +256,7 @@ def generate(
     only: Sequence[int] | None = None,
     motion_blur: float = 0.0,
     dark_holes: float = 0.0,
+    extra_textures: int = 0,
 ) -> list[Path]:
     """Render ``scenes`` x ``sequences`` x ``frames`` frames under ``out_dir``; returns the scene folders.
 
@@ -258,7 +265,8 @@ def generate(
     clutter level (grip.data.synth.clutter.LEVELS; 0 = the bare rooms of generator 1.0.0). ``only``: render
     just these scene indices (< ``scenes``), each file identical to the full run's (a room depends on the
     seed and its index only): one room of a benchmark regenerated without the rest. ``motion_blur`` /
-    ``dark_holes``: sensor realism (render_sequence), off at 0.
+    ``dark_holes``: sensor realism (render_sequence), off at 0. ``extra_textures`` N > 0: the training rooms
+    draw from N more procedural variants of every texture kind (textures.py; the test rooms do not).
     """
     if scenes < 1 or sequences < 1 or frames < 1:
         raise GripInputError("generate", "scenes, sequences and frames must all be >= 1")
@@ -267,6 +275,7 @@ def generate(
     if not 0.0 <= dark_holes <= 1.0:
         raise GripInputError("--dark-holes", f"the hole probability must lie in [0, 1], got {dark_holes}")
     realism = {k: float(v) for k, v in (("motion_blur", motion_blur), ("dark_holes", dark_holes)) if v}
+    tx.train_variants(extra_textures)  # the range check
     indices = list(range(scenes)) if only is None else sorted({int(i) for i in only})
     if not indices or indices[0] < 0 or indices[-1] >= scenes:
         raise GripInputError("--only", f"scene indices must lie in 0..{scenes - 1}, got {list(only or [])}")
@@ -279,11 +288,11 @@ def generate(
     out.mkdir(parents=True, exist_ok=True)
     dirs = []
     for i in indices:
-        scene = build_scene(seed, i, test_every, clutter)
-        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter, realism)
+        scene = build_scene(seed, i, test_every, clutter, extra_textures)
+        _write_scene_files(out, scene, seed, i, sequences, frames, size, clutter, realism, extra_textures)
         dirs.append(out / scene.name)
     jobs = [
-        (str(out), seed, i, s, frames, size, test_every, clutter, realism)
+        (str(out), seed, i, s, frames, size, test_every, clutter, extra_textures, realism)
         for i in indices
         for s in range(1, sequences + 1)
     ]

@@ -121,9 +121,10 @@ class Scene:
 
 # ----------------------------------------------------------------------------- builder
 class Builder:
-    def __init__(self, rng: np.random.Generator, split: str):
+    def __init__(self, rng: np.random.Generator, split: str, extra_textures: int = 0):
         self.rng = rng
         self.split = split
+        self.extra_textures = extra_textures  # more procedural variants for training rooms (textures.py)
         self.materials: list[Material] = []
         self.index: dict[Material, int] = {}
         self.boxes: list[Box] = []
@@ -140,7 +141,7 @@ class Builder:
         return self.index[m]
 
     def pick(self, role: str) -> str:
-        names = tx.textures_for(self.split, role)
+        names = tx.textures_for(self.split, role, self.extra_textures)
         return names[int(self.rng.integers(len(names)))]
 
     def tint(self, gray: bool, strength: float = 1.0) -> tuple[float, float, float]:

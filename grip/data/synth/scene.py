@@ -308,13 +308,16 @@ def _central(b: Builder, x0: float, y0: float, x1: float, y1: float) -> None:
 
 
 # ----------------------------------------------------------------------------- scene
-def make_scene(seed: int, name: str = "synth-000", role: str = "train", clutter: int = 0) -> Scene:
+def make_scene(
+    seed: int, name: str = "synth-000", role: str = "train", clutter: int = 0, extra_textures: int = 0
+) -> Scene:
     """A random room for ``seed``; ``role`` "test" uses only the test textures (see textures.py);
     ``clutter`` > 0 adds the shelves, relief and floor objects of grip.data.synth.clutter (its own random
-    stream: the base room is the same for every level)."""
+    stream: the base room is the same for every level); ``extra_textures`` N > 0 lets a training room draw
+    from N more procedural variants of every kind (a test room ignores it)."""
     split = "test" if role == "test" else "train"
     r = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5CE2E]))
-    b = Builder(r, split)
+    b = Builder(r, split, extra_textures if split == "train" else 0)
     Lx, Ly = r.uniform(4.4, 6.8), r.uniform(3.9, 5.8)
     if r.uniform() < 0.5:
         Lx, Ly = Ly, Lx

@@ -6,7 +6,8 @@ scenes show appearance never seen in training. The two sets are disjoint by cons
 
 - photographs: each scikit-image sample file belongs to exactly one split (``PHOTOS``);
 - procedural textures: ``<kind>-<variant>`` with variants ``0..7`` for training and ``8..10`` for test
-  (different random fields and palettes).
+  (different random fields and palettes); ``extra_textures`` N > 0 (``grip data synth --extra-textures N``)
+  gives the training rooms N more variants of every kind, ``11..10+N`` (the test set is unchanged).
 
 Photographs are read straight from the files inside the installed ``skimage/data`` folder (the ones shipped
 in the wheel); nothing is downloaded and ``skimage`` itself is not imported. A texture is an sRGB uint8
@@ -65,6 +66,15 @@ PROCEDURAL: dict[str, tuple[str, ...]] = {
 }
 TRAIN_VARIANTS = tuple(range(0, 8))
 TEST_VARIANTS = tuple(range(8, 11))
+EXTRA_VARIANT_START = 11  # extra training variants (extra_textures) follow the test ones
+MAX_EXTRA_TEXTURES = 200
+
+
+def train_variants(extra_textures: int = 0) -> tuple[int, ...]:
+    """The procedural variants of the training textures: 0..7, then 11..10+extra_textures."""
+    if not 0 <= extra_textures <= MAX_EXTRA_TEXTURES:
+        raise GripInputError("--extra-textures", f"must lie in 0..{MAX_EXTRA_TEXTURES}, got {extra_textures}")
+    return TRAIN_VARIANTS + tuple(range(EXTRA_VARIANT_START, EXTRA_VARIANT_START + extra_textures))
 
 
 @dataclass(frozen=True)
@@ -89,24 +99,25 @@ class Texture:
 _GRAY_PHOTOS = {"brick", "grass", "coins", "camera", "page", "gravel", "moon", "text", "clock", "cell"}
 
 
-def texture_specs() -> list[TextureSpec]:
-    """All textures of the bank (photographs first, then procedural variants), train and test."""
+def texture_specs(extra_textures: int = 0) -> list[TextureSpec]:
+    """All textures of the bank (photographs first, then procedural variants), train and test;
+    ``extra_textures`` more training variants of every procedural kind."""
     out = [TextureSpec(n, s, r, n in _GRAY_PHOTOS) for n, (_, s, r) in PHOTOS.items()]
     for kind, roles in PROCEDURAL.items():
-        for v in TRAIN_VARIANTS:
+        for v in train_variants(extra_textures):
             out.append(TextureSpec(f"{kind}-{v:02d}", "train", roles, kind in ("noise",)))
         for v in TEST_VARIANTS:
             out.append(TextureSpec(f"{kind}-{v:02d}", "test", roles, kind in ("noise",)))
     return out
 
 
-def textures_for(split: str, role: str) -> list[str]:
+def textures_for(split: str, role: str, extra_textures: int = 0) -> list[str]:
     """Names of the textures of ``split`` usable for ``role`` (sorted, deterministic)."""
-    return sorted(s.name for s in texture_specs() if s.split == split and role in s.roles)
+    return sorted(s.name for s in texture_specs(extra_textures) if s.split == split and role in s.roles)
 
 
 def texture_split(name: str) -> str:
-    for s in texture_specs():
+    for s in texture_specs(MAX_EXTRA_TEXTURES):
         if s.name == name:
             return s.split
     raise GripInputError("texture", f"unknown texture {name!r}", field="name")

@@ -441,10 +441,12 @@ def test_soak_samples_the_server_rss(server, tmp_path, capsys):
     assert len(samples) >= 5 and all(v > 50e6 for _, v in samples)
     assert [t for t, _ in samples] == sorted(t for t, _ in samples) and samples[-1][0] >= 3.0
     rss = soak["rss"]
-    assert rss["samples"] == len(samples) and rss["max_mb"] == pytest.approx(max(v for _, v in samples) / 1e6)
-    assert rss["start_mb"] == pytest.approx(samples[0][1] / 1e6) and rss["end_mb"] == pytest.approx(
-        samples[-1][1] / 1e6
-    )
+
+    def mb(value):  # the written JSON keeps 3 decimals (grip.loadtest.stats.rounded)
+        return pytest.approx(value / 1e6, abs=5.01e-4)
+
+    assert rss["samples"] == len(samples) and rss["max_mb"] == mb(max(v for _, v in samples))
+    assert rss["start_mb"] == mb(samples[0][1]) and rss["end_mb"] == mb(samples[-1][1])
     assert rss["slope_mb_per_min"] is not None and "growth_after_warmup_mb" in rss
     lv = soak["level"]
     assert lv["concurrency"] == 1 and lv["stop"] == "duration" and lv["ok"] == lv["requests"] >= 1

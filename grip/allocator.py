@@ -4,7 +4,7 @@ PyTorch's CPU allocator is the C library's. With glibc's defaults every training
 temporaries, the heap top is trimmed back to the kernel and the next step faults the same pages in again:
 ~1.4 M minor page faults and ~20 % system time per 10 stage-1 steps on this project's machines
 (``benchmarks/allocator.sh`` measures it). A large trim threshold and top pad keep the freed memory in the
-process, at a few percent more resident memory.
+process, at a few percent more resident memory (one process: step 0.72x; under DDP not yet measured).
 
 ``tune_malloc()`` applies that through ``mallopt`` (``ctypes``; no install, no environment variable needed
 before start). It is a no-op off glibc and when ``GRIP_MALLOC=default`` is set (the escape hatch, and the

@@ -84,7 +84,7 @@ def resolve_config(args: argparse.Namespace) -> ModelConfig:
 def run(args: argparse.Namespace) -> int:
     # a missing package of the train extra (torch, ...) raises ModuleNotFoundError here, which grip.cli
     # reports by name; a missing module of the project itself is a bug and surfaces as it is
-    tune_malloc()  # keep freed memory in the process: ~25 % faster torch CPU steps (grip.allocator)
+    tune_malloc()  # keep freed memory in the process (grip.allocator; a step 0.72x in one process)
     import torch
 
     if args.threads:

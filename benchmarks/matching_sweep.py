@@ -27,8 +27,10 @@ import numpy as np
 from grip.runtime.matching import MatchingConfig
 
 FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
-# pose settings are swept too, as "pnp.NAME" (e.g. pnp.coarse_prior=0,1 pnp.reprojection_error=4,8)
-PNP_FIELDS = {"pnp.coarse_prior": "bool", "pnp.reprojection_error": "float", "pnp.max_iterations": "int"}
+# pose settings are swept too, as "pnp.NAME" (e.g. pnp.coarse_prior=0,1 pnp.reprojection_error=4,8
+# pnp.method=score_ransac,weighted: the solver of every PnP, grip.pnp's method names)
+PNP_FIELDS = {"pnp.coarse_prior": "bool", "pnp.reprojection_error": "float", "pnp.max_iterations": "int",
+              "pnp.method": "str"}
 
 
 def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
@@ -48,6 +50,9 @@ def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
                 grid[name] = [format_guided(parse_guided(v, f"--grid {item}")) for v in values.split(",")]
             except GripInputError as exc:
                 raise SystemExit(str(exc)) from None
+            continue
+        if names[name] == "str":
+            grid[name] = values.split(",")
             continue
         cast = int if names[name] in (int, "int", "bool") else float
         try:

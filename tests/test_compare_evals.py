@@ -56,3 +56,22 @@ def test_bad_sides_are_named(tmp_path):
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(SystemExit, match="bad.json: not a grip eval JSON"):
         ce.main(["--a", f"a={tmp_path / 'bad.json'}", "--b", f"b={b}"])
+
+
+def test_failure_modes_bins_pairs_by_ir_with_their_recall(tmp_path, capsys):
+    fm = load_benchmark_script("failure_modes")
+    # IR %, registered, inliers, rmse: two nearly-all-wrong pairs, two right-but-imprecise, one good, IR 100
+    rows = [(1.0, False, 3, 2.5), (4.0, False, 5, 1.9), (22.0, False, 90, 0.12), (25.0, True, 110, 0.08),
+            (40.0, True, 150, 0.04), (100.0, True, 300, 0.01)]
+    pairs = [{"scene": "s", "image": f"im{i}", "cloud": "c", "IR": ir, "registered": ok, "num_inliers": n,
+              "rmse": e} for i, (ir, ok, n, e) in enumerate(rows)]  # fmt: skip
+    path = tmp_path / "a.json"
+    path.write_text(json.dumps({"pairs": pairs}))
+    assert fm.main([f"m={path}", "--edges", "0,5,20,30,100", "--json", str(tmp_path / "b.json")]) == 0
+    b = json.loads((tmp_path / "b.json").read_text())["m"]
+    assert [r["pairs"] for r in b] == [2, 0, 2, 2]  # IR 100 falls in the last, closed bin
+    assert b[0]["RR"] == 0.0 and b[1]["RR"] is None and b[2]["RR"] == 50.0 and b[3]["RR"] == 100.0
+    assert b[2]["inliers_median"] == 100 and b[2]["rmse_median"] == pytest.approx(0.10)
+    assert "| 20–30 | 2 | 33 % | 50 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="ascending"):
+        fm.main([f"m={path}", "--edges", "0,20,10"])

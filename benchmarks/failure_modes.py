@@ -1,14 +1,15 @@
 """Where registrations fail: a model's pairs binned by their IR, with the registration recall of each bin.
 
     grip eval --bundle B --bench data/synth-c1v --split test --shard 0/8 --json runs/c1v.json
-    python benchmarks/failure_modes.py c15=runs/c1v.json [other=...] [--edges 0,5,10,20,30,50,100] [--json OUT]
+    python benchmarks/failure_modes.py c15=runs/c1v.json [other=...] [--edges 0,5,10,20,30,50,100] \
+        [--json OUT]
 
 Each model is NAME=EVAL.json[,EVAL.json...] (``grip eval --json`` files, read as benchmarks/compare_evals.py
-reads them). Per IR bin [lo, hi) in %: the pairs, the share registered (RMSE < 10 cm), the median PnP inlier
-count and the median cloud RMSE under the estimated pose. Two failure modes show apart: pairs whose matches are
-nearly all wrong (IR of a few %: the coarse level chose wrong patch pairs, no pose step can save them) and
-pairs with enough right matches whose pose still misses 10 cm (a precision problem of the fine matches or the
-PnP).
+reads them). Per IR bin [lo, hi) in %: the pairs, the share registered (RMSE < 10 cm), the median PnP
+inlier count and the median cloud RMSE under the estimated pose. Two failure modes show apart: pairs whose
+matches are nearly all wrong (IR of a few %: the coarse level chose wrong patch pairs, no pose step can save
+them) and pairs with enough right matches whose pose still misses 10 cm (a precision problem of the fine
+matches or the PnP).
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ EDGES = (0.0, 5.0, 10.0, 20.0, 30.0, 50.0, 100.0)
 
 
 def bins(pairs: list[dict[str, Any]], edges: tuple[float, ...] = EDGES) -> list[dict[str, Any]]:
-    """Per bin [edges[i], edges[i+1]) of IR % (the last bin closed at its top): pairs, RR %, median inliers and
-    median RMSE (m; None where no pair has one)."""
+    """Per bin [edges[i], edges[i+1]) of IR % (the last bin closed at its top): pairs, RR %, median inliers
+    and median RMSE (m; None where no pair has one)."""
     out = []
     for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
         last = i == len(edges) - 2
@@ -45,14 +46,15 @@ def bins(pairs: list[dict[str, Any]], edges: tuple[float, ...] = EDGES) -> list[
 
 
 def report(name: str, rows: list[dict[str, Any]], total: int) -> str:
+    def cell(v: Any, fmt: str) -> str:
+        return "–" if v is None else format(v, fmt)
+
     lines = [f"{name}: {total} pairs", "| IR % | pairs | share | RR % | median inliers | median RMSE m |",
              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
     for r in rows:
-        def cell(v: Any, fmt: str) -> str:
-            return "–" if v is None else format(v, fmt)
-
-        lines.append(f"| {r['lo']:g}–{r['hi']:g} | {r['pairs']} | {100.0 * r['pairs'] / total:.0f} % | "
-                     f"{cell(r['RR'], '.0f')} | {cell(r['inliers_median'], 'g')} | {cell(r['rmse_median'], '.3f')} |")
+        share = f"{100.0 * r['pairs'] / total:.0f} %"
+        lines.append(f"| {r['lo']:g}–{r['hi']:g} | {r['pairs']} | {share} | {cell(r['RR'], '.0f')} | "
+                     f"{cell(r['inliers_median'], 'g')} | {cell(r['rmse_median'], '.3f')} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         edges = tuple(float(e) for e in args.edges.split(","))
     except ValueError:
-        raise SystemExit(f"failure_modes: --edges {args.edges!r}: expected numbers separated by commas") from None
+        raise SystemExit(f"failure_modes: --edges {args.edges!r}: expected comma-separated numbers") from None
     if len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:])):
         raise SystemExit(f"failure_modes: --edges {args.edges!r}: needs two or more ascending values")
     out = {}

@@ -29,8 +29,12 @@ from grip.runtime.matching import MatchingConfig
 FIELDS = {f.name: f.type for f in dataclasses.fields(MatchingConfig)}
 # pose settings are swept too, as "pnp.NAME" (e.g. pnp.coarse_prior=0,1 pnp.reprojection_error=4,8
 # pnp.method=score_ransac,weighted: the solver of every PnP, grip.pnp's method names)
-PNP_FIELDS = {"pnp.coarse_prior": "bool", "pnp.reprojection_error": "float", "pnp.max_iterations": "int",
-              "pnp.method": "str"}
+PNP_FIELDS = {
+    "pnp.coarse_prior": "bool",
+    "pnp.reprojection_error": "float",
+    "pnp.max_iterations": "int",
+    "pnp.method": "method",
+}
 
 
 def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
@@ -51,7 +55,11 @@ def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
             except GripInputError as exc:
                 raise SystemExit(str(exc)) from None
             continue
-        if names[name] == "str":
+        if name == "pnp.method":
+            from grip.pnp.solve import METHODS
+
+            if bad := [v for v in values.split(",") if v not in METHODS]:
+                raise SystemExit(f"--grid {item!r}: unknown method(s) {bad}; choose from {list(METHODS)}")
             grid[name] = values.split(",")
             continue
         cast = int if names[name] in (int, "int", "bool") else float

@@ -61,8 +61,14 @@ def test_bad_sides_are_named(tmp_path):
 def test_failure_modes_bins_pairs_by_ir_with_their_recall(tmp_path, capsys):
     fm = load_benchmark_script("failure_modes")
     # IR %, registered, inliers, rmse: two nearly-all-wrong pairs, two right-but-imprecise, one good, IR 100
-    rows = [(1.0, False, 3, 2.5), (4.0, False, 5, 1.9), (22.0, False, 90, 0.12), (25.0, True, 110, 0.08),
-            (40.0, True, 150, 0.04), (100.0, True, 300, 0.01)]
+    rows = [
+        (1.0, False, 3, 2.5),
+        (4.0, False, 5, 1.9),
+        (22.0, False, 90, 0.12),
+        (25.0, True, 110, 0.08),
+        (40.0, True, 150, 0.04),
+        (100.0, True, 300, 0.01),
+    ]
     pairs = [{"scene": "s", "image": f"im{i}", "cloud": "c", "IR": ir, "registered": ok, "num_inliers": n,
               "rmse": e} for i, (ir, ok, n, e) in enumerate(rows)]  # fmt: skip
     path = tmp_path / "a.json"

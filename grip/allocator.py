@@ -4,7 +4,14 @@ PyTorch's CPU allocator is the C library's. With glibc's defaults every training
 temporaries, the heap top is trimmed back to the kernel and the next step faults the same pages in again:
 ~1.4 M minor page faults and ~20 % system time per 10 stage-1 steps on this project's machines
 (``benchmarks/allocator.sh`` measures it). A large trim threshold and top pad keep the freed memory in the
-process, at a few percent more resident memory (one process: step 0.72x; under DDP not yet measured).
+process, at a few percent more resident memory (one process: step 0.72x).
+
+Setting either of them also freezes glibc's mmap threshold where it stands (``mallopt`` turns its dynamic
+adjustment off), as low as 128 KiB: every larger block is then a fresh ``mmap`` that the kernel zeroes and
+faults in, and ``munmap`` on free. Long training runs met exactly that (session 24: ~6.5 GB mmap'd per 3 s,
+~170 k faults/s, 40 % system time; one ``mallopt`` of the threshold in the live process took its faults from
+~870 k to ~160 per 5 s and its user CPU from 45 to 82 %). So the threshold is set too, to glibc's largest on
+64 bits (32 MiB): the tensors of a step come from the kept heap.
 
 ``tune_malloc()`` applies that through ``mallopt`` (``ctypes``; no install, no environment variable needed
 before start). It is a no-op off glibc and when ``GRIP_MALLOC=default`` is set (the escape hatch, and the
@@ -19,8 +26,10 @@ import os
 
 M_TRIM_THRESHOLD = -1  # glibc's mallopt parameter numbers (malloc.h)
 M_TOP_PAD = -2
+M_MMAP_THRESHOLD = -3
 TRIM_THRESHOLD = 2**31 - 1  # mallopt takes an int: the largest it accepts, ~2 GiB of free heap top kept
 TOP_PAD = 1 << 30  # each heap growth asks the kernel for 1 GiB more than it needs (address space only)
+MMAP_THRESHOLD = 32 << 20  # glibc's DEFAULT_MMAP_THRESHOLD_MAX on 64 bits: only larger blocks are mmap'd
 
 _applied: bool | None = None
 
@@ -39,7 +48,7 @@ def _libc() -> ctypes.CDLL | None:
 
 
 def tune_malloc() -> bool:
-    """Set glibc's trim threshold and top pad for this process (and the children it forks).
+    """Set glibc's trim threshold, top pad and mmap threshold for this process (and the children it forks).
 
     Returns whether the settings are in force. Idempotent; ``GRIP_MALLOC=default`` leaves malloc alone.
     """
@@ -54,5 +63,6 @@ def tune_malloc() -> bool:
         return False
     libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     libc.mallopt.restype = ctypes.c_int
-    _applied = bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD)) and bool(libc.mallopt(M_TOP_PAD, TOP_PAD))
+    settings = ((M_TRIM_THRESHOLD, TRIM_THRESHOLD), (M_TOP_PAD, TOP_PAD), (M_MMAP_THRESHOLD, MMAP_THRESHOLD))
+    _applied = all(bool(libc.mallopt(param, value)) for param, value in settings)
     return _applied

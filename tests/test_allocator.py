@@ -51,3 +51,48 @@ def test_tuned_malloc_keeps_freed_memory_and_the_default_can_be_asked_for():
     # glibc's defaults trim the freed heap and fault it in again on the next allocation
     assert default["faults"] > 20_000
     assert tuned["faults"] * 4 < default["faults"], (tuned, default)
+
+
+# glibc's mallopt freezes the mmap threshold once the trim threshold is set: without a threshold of its own
+# every block above ~128 KiB would be a fresh mmap (faulted in, zeroed, unmapped on free). mallinfo2's hblks
+# counts them.
+_MMAP_CHECK = textwrap.dedent(
+    """
+    import ctypes, ctypes.util, json
+    from grip.allocator import tune_malloc
+
+    tuned = tune_malloc()
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    names = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+             "keepcost")
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in names]
+
+    libc.mallinfo2.restype = MallInfo2
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    mmapped = []
+    for _ in range(2):  # a step's temporaries, twice: 1-24 MiB
+        before = libc.mallinfo2().hblks
+        blocks = [libc.malloc(n << 20) for n in (1, 4, 8, 24)]
+        mmapped.append(libc.mallinfo2().hblks - before)
+        for b in blocks:
+            libc.free(b)
+    print(json.dumps({"tuned": tuned, "mmapped": mmapped}))
+    """
+)
+
+
+@pytest.mark.skipif(_libc() is None or not hasattr(_libc(), "mallinfo2"), reason="needs glibc >= 2.33")
+def test_tuned_malloc_serves_a_steps_tensors_from_the_heap_not_fresh_mmaps():
+    def run(malloc: str | None) -> dict:
+        env = {k: v for k, v in os.environ.items() if k != "GRIP_MALLOC"}
+        env.update({"GRIP_MALLOC": malloc} if malloc else {})
+        out = subprocess.run([sys.executable, "-c", _MMAP_CHECK], env=env, capture_output=True, text=True,
+                             check=True)  # fmt: skip
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    tuned, default = run(None), run("default")
+    assert tuned == {"tuned": True, "mmapped": [0, 0]}, tuned
+    assert default["mmapped"][0] == 4  # glibc's start: every block above 128 KiB mmap'd until one is freed

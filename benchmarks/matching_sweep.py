@@ -58,9 +58,9 @@ def parse_grid(items: list[str]) -> dict[str, list[float | int | str]]:
         if name == "pnp.method":
             from grip.pnp.solve import METHODS
 
-            if bad := [v for v in values.split(",") if v not in METHODS]:
-                raise SystemExit(f"--grid {item!r}: unknown method(s) {bad}; choose from {list(METHODS)}")
             grid[name] = values.split(",")
+            if bad := [v for v in grid[name] if v not in METHODS]:
+                raise SystemExit(f"--grid {item!r}: unknown method(s) {bad}; choose from {list(METHODS)}")
             continue
         cast = int if names[name] in (int, "int", "bool") else float
         try:

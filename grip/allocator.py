@@ -8,10 +8,9 @@ process, at a few percent more resident memory (one process: step 0.72x).
 
 Setting either of them also freezes glibc's mmap threshold where it stands (``mallopt`` turns its dynamic
 adjustment off), as low as 128 KiB: every larger block is then a fresh ``mmap`` that the kernel zeroes and
-faults in, and ``munmap`` on free. Long training runs met exactly that (session 24: ~6.5 GB mmap'd per 3 s,
-~170 k faults/s, 40 % system time; one ``mallopt`` of the threshold in the live process took its faults from
-~870 k to ~160 per 5 s and its user CPU from 45 to 82 %). So the threshold is set too, to glibc's largest on
-64 bits (32 MiB): the tensors of a step come from the kept heap.
+faults in, and ``munmap`` on free, which halved the speed of long training runs (docs/stage1.md, "The frozen
+mmap threshold"). So the threshold is set too, to glibc's largest on 64 bits (32 MiB): the tensors of a step
+come from the kept heap.
 
 ``tune_malloc()`` applies that through ``mallopt`` (``ctypes``; no install, no environment variable needed
 before start). It is a no-op off glibc and when ``GRIP_MALLOC=default`` is set (the escape hatch, and the

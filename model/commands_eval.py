@@ -39,7 +39,7 @@ __all__ = ["merge", "parse_noise", "run_checkpoint"]
 
 
 def run_checkpoint(args: argparse.Namespace) -> int:
-    tune_malloc()  # keep freed memory in the process (grip.allocator; a step 0.72x in one process)
+    tune_malloc()  # keep freed memory in the process (grip.allocator; docs/stage1.md measures it)
     import torch
     from tqdm import tqdm
 

@@ -84,7 +84,7 @@ def resolve_config(args: argparse.Namespace) -> ModelConfig:
 def run(args: argparse.Namespace) -> int:
     # a missing package of the train extra (torch, ...) raises ModuleNotFoundError here, which grip.cli
     # reports by name; a missing module of the project itself is a bug and surfaces as it is
-    tune_malloc()  # keep freed memory in the process (grip.allocator; a step 0.72x in one process)
+    tune_malloc()  # keep freed memory in the process (grip.allocator; docs/stage1.md measures it)
     import torch
 
     if args.threads:

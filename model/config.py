@@ -355,6 +355,10 @@ class Stage2Config:
     # projection (bilinear), added to its fine feature through a zero-initialised linear layer; off: the
     # fine points see T0 only through their node (the KPConv decoder's nearest upsampling)
     point_t0_features: bool = False
+    # residual refinement (ours; issue 27): the refined features are stage 1's plus a correction whose last
+    # layers (coarse heads, decoder fine heads) start at zero, L2-normalised; at initialisation stage 2
+    # returns stage 1's features exactly, so it starts from stage 1's matches instead of features learnt anew
+    residual: bool = False
     # training: T0 is an input; "perturbed" = ground truth x a seeded random rigid motion, "cached" = the
     # frozen stage 1's pose per pair (cache built on the train split at the start, perturbed where it failed)
     t0_source: str = "perturbed"

@@ -365,6 +365,14 @@ class Stage2Net(nn.Module):
         if sc.hierarchical_decoder:
             self.img_decoder = ImageDecoder(cat, ic.strides, ic.widths, ic.fine_stride, ic.fine_dim)
             self.pcd_decoder = PointDecoder(cat, pc.widths, pc.fine_dim)
+        self.residual = bool(sc.residual)
+        if self.residual:  # the corrections start at zero: stage 2 begins as stage 1
+            heads = [self.img_coarse, self.pcd_coarse]
+            if self.img_decoder is not None and self.pcd_decoder is not None:
+                heads += [self.img_decoder.fine_head, self.pcd_decoder.fine_head]
+            for head in heads:
+                nn.init.zeros_(head.weight)
+                nn.init.zeros_(head.bias)
         self.pcd_fine_t0: nn.Linear | None = None
         if sc.point_t0_features:
             self.pcd_fine_t0 = nn.Linear(d, pc.fine_dim)
@@ -401,21 +409,32 @@ class Stage2Net(nn.Module):
         pcd_z = sample_map(ren_map, uv, z > sc.near)  # (N_c, d)
         img_cat = torch.cat([img_feats_c, self.img_fuse(img_z)], dim=1)  # (M, Ĉ + fusion_dim)
         pcd_cat = torch.cat([pcd_feats_c, self.pcd_fuse(pcd_z)], dim=1)  # (N_c, Ĉ + fusion_dim)
-        img_c = self.unit(self.img_coarse(img_cat))
-        pcd_c = self.unit(self.pcd_coarse(pcd_cat))
+        out = self._output
+        img_c = out(img_feats_c, self.img_coarse(img_cat))
+        pcd_c = out(pcd_feats_c, self.pcd_coarse(pcd_cat))
         if self.img_decoder is not None and self.pcd_decoder is not None:
             img_map = img_cat.T.reshape(1, -1, h, w)
             img_f = self.img_decoder.decode([*img_skips, img_map])  # (1, C_f, H_f, W_f)
-            img_f = self.unit(img_f.flatten(2).squeeze(0).T)
+            img_f = out(img_feats_f, img_f.flatten(2).squeeze(0).T)
             pcd_f = self.pcd_decoder.decode([*pcd_skips, pcd_cat], upsampling)
+            if self.residual:
+                pcd_f = pcd_feats_f + pcd_f
         else:
             img_f, pcd_f = img_feats_f, pcd_feats_f
         if self.pcd_fine_t0 is not None:
             uv_f, z_f = project_points(points_f, K_c, T_camera_from_cloud, sc.near)
             pcd_f = pcd_f + self.pcd_fine_t0(sample_map(ren_map, uv_f, z_f > sc.near))  # (N_0, C_f)
-        if self.pcd_decoder is not None or self.pcd_fine_t0 is not None:
+        if self.residual:
+            pcd_f = F.normalize(pcd_f, dim=1)
+        elif self.pcd_decoder is not None or self.pcd_fine_t0 is not None:
             pcd_f = self.unit(pcd_f)
         return Stage2Output(img_c, pcd_c, img_f, pcd_f, rendered, alpha, visible, prims)
+
+    def _output(self, base: Tensor, x: Tensor) -> Tensor:
+        """(N, C) stage 1's unit features and the head's output -> the refined unit features: with
+        ``stage2.residual`` base + x normalised (base exactly while x is zero), else x alone (stage 1's
+        normalisation)."""
+        return F.normalize(base + x, dim=1) if self.residual else self.unit(x)
 
     def refine_features(
         self, f: Stage1Features, points: list[Tensor], upsampling: list[Tensor], K_c: Tensor, T: Tensor

@@ -307,6 +307,43 @@ def test_tiny_stage2_loss_falls(cfg, sample, assert_overfits):
     assert_overfits(lambda: _train_step(net, sample, cfg, T0), opt, 30)
 
 
+def test_residual_stage2_starts_as_stage1_and_learns_a_correction(cfg, sample):
+    """stage2.residual: a fresh stage 2 returns stage 1's four feature sets exactly, whatever T0, so its
+    training loss is stage 1's on the same targets; the zero heads get gradients, and one Adam step moves the
+    refined features away from stage 1's."""
+    from model.losses import circle_losses
+
+    c = _with_stage2(cfg, residual=True)
+    net = _net(c).train()
+    inputs = torch_inputs(sample)
+    f = net.stage1_features(inputs)
+    K_c = coarse_intrinsics(sample.K_input, c.image.coarse_stride)
+    names = ("img_feats_c", "pcd_feats_c", "img_feats_f", "pcd_feats_f")
+
+    def refined(T):
+        with torch.no_grad():
+            return net.stage2.refine_features(f, inputs[1], inputs[4], K_c, T)
+
+    for seed in (3, 4):
+        o = refined(_perturbed_T0(sample, c, seed))
+        for name in names:
+            torch.testing.assert_close(getattr(o, name), getattr(f, name), rtol=0, atol=1e-6)
+    t = target_tensors(sample)
+    stage1_loss = circle_losses(*(getattr(f, n) for n in names), t, c.loss)[0]
+    out = _train_step(net, sample, c)
+    torch.testing.assert_close(out["loss"].detach(), stage1_loss, rtol=1e-5, atol=1e-6)
+    out["loss"].backward()
+    s2 = net.stage2
+    for head in (s2.img_coarse, s2.pcd_coarse, s2.img_decoder.fine_head, s2.pcd_decoder.fine_head):
+        assert float(head.weight.grad.abs().max()) > 0
+    torch.optim.Adam(s2.parameters(), lr=1e-2).step()
+    o = refined(_perturbed_T0(sample, c))
+    for name in names:
+        moved = float((getattr(o, name) - getattr(f, name)).abs().max())
+        assert moved > 1e-3, name
+        np.testing.assert_allclose(getattr(o, name).norm(dim=1).numpy(), 1.0, atol=1e-5)
+
+
 @pytest.mark.parametrize("switch", ["hard", "no_pait", "no_decoder"])
 def test_ablation_switches_run(cfg, sample, switch):
     changes = {"hard": {"renderer": "hard"}, "no_pait": {"use_pait": False},

@@ -4,7 +4,8 @@
 # docs/stage1.md, "Where registrations fail": median RMSE 7.5-9 cm); stage 2 matches in the 32 / 16 px T0
 # window; stage 1 keeps its guided passes (its pose is stage 2's T0 at inference). One core:
 #   OMP_NUM_THREADS=1 grip train --config configs/cpu-e16-c1-s2r.yaml --bench data/synth-c1 --stage 2 \
-#       --init weights/stage1-cpu-e16-c1-c16.safetensors --out RUN --threads 1 --max-hours H
+#       --init c16.safetensors --out RUN --threads 1 --max-hours H
+# (c16: git show 4693763:weights/stage1-cpu-e16-c1-c16.safetensors, shipped in session 24)
 base: cpu-e16-c1-acc16-rooms6-lr1.yaml
 name: cpu-e16-c1-s2r
 stage2:
@@ -12,8 +13,8 @@ stage2:
   t0_rotation_deg: 5.0
   t0_translation: 0.1
 matching:
-  prior_radius_c: 32   # the T0 window of docs/stage2.md (px at 640)
-  prior_radius_f: 16
+  prior_radius_c: 32   # the T0 window the run trained with (px at 640); evaluate with --prior-window 64,32:
+  prior_radius_f: 16   # F = the RANSAC threshold freezes the pose (docs/stage2.md, session 25)
   guided: [[128, 64], [64, 32], [32, 16]]   # stage 1's shipped passes (its T0 for stage 2)
 train:
   lr: 0.0002

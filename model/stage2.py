@@ -394,11 +394,11 @@ class Stage2Net(nn.Module):
         points_f: Tensor,
     ) -> Stage2Output:
         """Stage-1 features + K̂ (3, 3) + T0 (4, 4) -> :class:`Stage2Output`. Shapes: img_feats_c (M, Ĉ),
-        pcd_feats_c (N_c, Ĉ), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f) (used only without the
-        hierarchical decoder), img_skips [(1, C_l, H_l, W_l)] for the image levels below the coarse one,
-        pcd_skips [(N_l, C_l)] for the point levels below the coarse one, nodes (N_c, 3), upsampling as in
-        grip.runtime.pyramid, points_f (N_0, 3) the fine points (read with ``stage2.point_t0_features``
-        only)."""
+        pcd_feats_c (N_c, Ĉ), img_feats_f (H_f*W_f, C_f), pcd_feats_f (N_0, C_f) (the fine output without
+        the hierarchical decoder, its base with ``stage2.residual``), img_skips [(1, C_l, H_l, W_l)] for the
+        image levels below the coarse one, pcd_skips [(N_l, C_l)] for the point levels below the coarse one,
+        nodes (N_c, 3), upsampling as in grip.runtime.pyramid, points_f (N_0, 3) the fine points (read with
+        ``stage2.point_t0_features`` only)."""
         sc, h, w = self.stage2_config, self.height, self.width
         prims = self.heads(pcd_feats_c, nodes)
         rendered, alpha, visible = render_primitives(prims, K_c, T_camera_from_cloud, h, w, sc)

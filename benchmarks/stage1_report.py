@@ -4,7 +4,10 @@ pose on the same pairs (the leak check of PROTOCOL §1; ~0 on a benchmark built 
 
     grip eval --checkpoint CKPT --bench data/synth-s3 --split test --shard 0/16 --json runs/test.json
     python benchmarks/stage1_report.py --bench data/synth-s3 --eval runs/test.json \
-        [--eval-real NAME=BENCH:EVAL.json ...]
+        [--eval-real NAME=BENCH:EVAL.json ...] [--per-scene]
+
+``--per-scene`` adds one table per group with a row per scene (the README's table of the shipped bundle is
+this on the selection record ``weights/default.bundle/selection.json``, which carries the per-pair results).
 
 A "test room" is a scene of the test split with no pair in the train split.
 """
@@ -53,6 +56,36 @@ HEADER = (
 )
 
 
+SCENE_HEADER = (
+    "| scene | pairs | IR % | FMR % | RR % | RR % at 5 cm | RRE ° (median) | RTE m (median) |\n"
+    "|---|---:|---:|---:|---:|---:|---:|---:|"
+)
+
+
+def scene_table(summary: dict[str, Any]) -> str:
+    """Markdown rows, one per scene of ``metrics.aggregate``'s summary, then the mean over scenes."""
+    pairs = [metrics.PairResult.from_json(q) for q in summary["pairs"]]
+    rr5 = {
+        name: 100.0 * sum(r.registered(0.05) for r in pairs if r.scene == name) / s["pairs"]
+        for name, s in summary["scenes"].items()
+    }
+
+    def f(x: float | None, spec: str = ".1f") -> str:
+        return "–" if x is None else format(x, spec)
+
+    def line(name: str, m: dict[str, Any], n: int, r5: float | None) -> str:
+        return (
+            f"| {name} | {n} | {f(m['IR'])} | {f(m['FMR'])} | {f(m['RR'])} | {f(r5)} | "
+            f"{f(m['RRE_median'], '.2f')} | {f(m['RTE_median'], '.3f')} |"
+        )
+
+    rows = [SCENE_HEADER]
+    rows += [line(name, s, s["pairs"], rr5[name]) for name, s in summary["scenes"].items()]
+    mean = summary["mean"]
+    rows.append(line("**mean over scenes**", mean, mean["pairs"], summary["rr_curve"].get("5")))
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--bench", required=True, help="the synthetic benchmark the eval JSON was made on")
@@ -61,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-real", action="append", default=[], metavar="NAME=BENCH:EVAL.json",
                    help="more rows: a real benchmark and its eval JSON (its split: test)")  # fmt: skip
     p.add_argument("--json", help="write the rows' numbers here")
+    p.add_argument("--per-scene", action="store_true", help="also print a per-scene table of each group")
     args = p.parse_args(argv)
     pairs = json.loads(Path(args.eval).read_text())["pairs"]
     unseen = set(benchmark.unseen_rooms(args.bench))
@@ -70,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         "all test pairs": pairs,
     }
     out: dict[str, Any] = {}
+    tables: list[str] = []
     print(HEADER)
     for name, group in groups.items():
         if not group:
@@ -78,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         rr_i = identity_rr(args.bench, args.split, group)
         out[name] = {"mean": summary["mean"], "rr_curve": summary["rr_curve"], "identity_RR": rr_i}
         print(row(name, summary, rr_i))
+        if args.per_scene and group is not pairs:  # "all test pairs" is the two tables above together
+            tables.append(f"\n{name}:\n\n{scene_table(summary)}")
     for item in args.eval_real:
         name, _, rest = item.partition("=")
         bench, _, eval_json = rest.rpartition(":")
@@ -86,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         rr_i = identity_rr(bench, "test", group)
         out[name] = {"mean": summary["mean"], "rr_curve": summary["rr_curve"], "identity_RR": rr_i}
         print(row(name, summary, rr_i))
+    for table in tables:
+        print(table)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -44,3 +44,18 @@ def test_report_splits_test_rooms_and_scores_the_identity(tmp_path, capsys):
     assert rooms["mean"]["RR"] == 0.0 and seen["mean"]["RR"] == 100.0 and every["mean"]["RR"] == 50.0
     assert rooms["identity_RR"] == 100.0 and seen["identity_RR"] == 0.0
     assert "| test rooms (never trained on) | 1 (1) |" in capsys.readouterr().out
+
+
+def test_per_scene_table_has_a_row_per_scene_and_their_mean():
+    report = load_benchmark_script("stage1_report")
+    results = [
+        metrics.PairResult("room-a", "a0.png", "a0.npy", 100, 0.5, 0.03),
+        metrics.PairResult("room-a", "a1.png", "a1.npy", 100, 0.3, 0.08),
+        metrics.PairResult("room-b", "b0.png", "b0.npy", 100, 0.1, float("inf")),
+    ]
+    lines = report.scene_table(metrics.aggregate(results)).splitlines()
+    assert len(lines) == 2 + 2 + 1
+    # room-a: IR 40 %, FMR (IR >= 5 %) 100 %, RR@10 cm 100 %, RR@5 cm 50 %; room-b registers nothing
+    assert lines[2].startswith("| room-a | 2 | 40.0 | 100.0 | 100.0 | 50.0 |")
+    assert lines[3].startswith("| room-b | 1 | 10.0 | 100.0 | 0.0 | 0.0 | – | – |")
+    assert lines[4].startswith("| **mean over scenes** | 3 | 25.0 | 100.0 | 50.0 | 25.0 |")

@@ -137,6 +137,71 @@ def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy
     assert not pipeline.accept(res, spec.acceptance)[0]
 
 
+def _with_starts(spec, k):
+    return dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided_starts=k))
+
+
+def test_guided_starts_is_checked_and_written_only_when_set():
+    for bad in (0, 9, 1.5, True, "2"):
+        with pytest.raises(GripInputError, match="guided_starts"):
+            MatchingConfig(guided_starts=bad)
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+
+    spec = spec_from_json(json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["inference"])
+    assert "guided_starts" not in spec_to_json(_with_starts(spec, 1))["matching"]
+    data = json.loads(json.dumps(spec_to_json(_with_starts(spec, 3))))
+    assert data["matching"]["guided_starts"] == 3 and spec_from_json(data).matching.guided_starts == 3
+
+
+def test_guided_search_reports_the_start_with_the_most_unguided_support(toy, monkeypatch):
+    """Two starts, a pose 10 deg / 40 cm from the truth first and the truth second: the passes from the second
+    have more support on the unguided matches, so they are reported although the first start comes first;
+    with one start (or the starts swapped) the search is guided_passes from stage 1's pose alone."""
+    registrar, prep, feats, T_true = toy
+    spec = _with_guided(registrar.spec, "none:32/32:16")
+    first = pipeline.match_and_solve(feats, prep, _with_guided(spec, ()))
+    centre = prep.pyramid.points[0].mean(axis=0)
+    T_wrong = pipeline.perturbed_pose(T_true, centre, np.random.default_rng(0), 10.0, 0.4, exact=True)
+    wrong = dataclasses.replace(first, T_camera_from_cloud=T_wrong)
+    from_wrong = pipeline.guided_passes(wrong, feats, prep, spec)
+    true = dataclasses.replace(first, T_camera_from_cloud=T_true)
+    from_true = pipeline.guided_passes(true, feats, prep, spec)
+    assert from_true.support[0] > from_wrong.support[0]
+    calls = []
+
+    def modes(result, prep_, spec_, k, method, *, seed=0):
+        calls.append(k)
+        return [result.T_camera_from_cloud, T_true], 1.5
+
+    runs = []
+    passes = pipeline.guided_passes
+
+    def spy(*args, **kwargs):
+        runs.append(passes(*args, **kwargs))
+        return runs[-1]
+
+    monkeypatch.setattr(pipeline, "stage1_hypotheses", modes)
+    monkeypatch.setattr(pipeline, "guided_passes", spy)
+    alone = pipeline.guided_search(wrong, feats, prep, spec)
+    assert calls == [] and alone.support == from_wrong.support
+    runs.clear()
+    res = pipeline.guided_search(wrong, feats, prep, _with_starts(spec, 2))
+    assert calls == [2] and len(runs) == 2
+    assert res.support == from_true.support
+    np.testing.assert_allclose(res.T_camera_from_cloud, from_true.T_camera_from_cloud)
+    # both runs' time is counted, not only the winner's, and the modes' 1.5 ms
+    assert res.match_ms == pytest.approx(first.match_ms + sum(r.match_ms - first.match_ms for r in runs))
+    assert res.pose_ms == pytest.approx(first.pose_ms + 1.5 + sum(r.pose_ms - first.pose_ms for r in runs))
+
+
+def test_more_starts_never_report_less_unguided_support(toy):
+    registrar, prep, feats, _ = toy
+    spec = _with_guided(registrar.spec, "none:32/32:16")
+    one = pipeline.match_and_solve(feats, prep, spec)
+    three = pipeline.match_and_solve(feats, prep, _with_starts(spec, 3))
+    assert three.support[0] >= one.support[0] and three.support[1] == one.support[1]
+
+
 def test_the_engine_runs_the_passes_of_its_spec(toy):
     from grip.runtime.engine import Registrar
 

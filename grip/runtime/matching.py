@@ -16,6 +16,9 @@ node's point patch (each fine point belongs to its nearest node, at most 128 per
 where the pose projects the nodes and points (the T0 window of stage 2), once per (C, F) pair of radii
 (grip.runtime.pipeline.guided_passes). Text form (``grip eval --guided``, ``tools.publish --matching``):
 ``"C:F/C:F"``, ``none`` for an unwindowed level, ``off`` for no pass (:func:`parse_guided`).
+``guided_starts`` k (ours) runs the passes from up to k poses: stage 1's own, then the sequential-RANSAC modes
+of its unguided matches; the pose with the most support on the unguided matches is reported
+(grip.runtime.pipeline.guided_search).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from scipy.spatial import cKDTree
 from grip.errors import GripInputError
 
 Radii = tuple[float | None, float | None]
+MAX_GUIDED_STARTS = 8
 
 
 def parse_guided(value: Any, source: str = "matching.guided") -> tuple[Radii, ...]:
@@ -87,9 +91,15 @@ class MatchingConfig:
     prior_radius_f: float | None = None
     # stage 1's guided passes (ours, see the module doc): ((C, F), ...) radii as prior_radius_*; () = none
     guided: tuple[Radii, ...] = ()
+    # the guided passes' starting poses (ours): stage 1's own, then up to k - 1 sequential-RANSAC modes
+    guided_starts: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "guided", parse_guided(self.guided))
+        k = self.guided_starts
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_GUIDED_STARTS:
+            message = f"must be an integer 1..{MAX_GUIDED_STARTS}, got {k!r}"
+            raise GripInputError("matching.guided_starts", message, field="guided_starts")
 
 
 @dataclass(frozen=True)

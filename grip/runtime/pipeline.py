@@ -9,7 +9,9 @@ the default) stage 2's result keeps T0 unless the refined pose has more inliers 
 correspondences (:func:`keep_initial_pose`). With ``hypotheses`` k > 1 stage 2 runs at up to k distinct
 stage-1 poses (:func:`stage1_hypotheses`, grip.pnp.pose_hypotheses) and the result with the most inliers is
 reported (:func:`refine_hypotheses`). With ``matching.guided`` (ours) stage 1 matches again near where its
-pose projects the cloud, once per pass, and keeps the better-supported pose (:func:`guided_passes`).
+pose projects the cloud, once per pass, and keeps the better-supported pose (:func:`guided_passes`); with
+``matching.guided_starts`` k > 1 the passes also run from k - 1 sequential-RANSAC modes and the pose with the
+most support on the unguided matches is reported (:func:`guided_search`).
 """
 
 from __future__ import annotations
@@ -165,7 +167,7 @@ def match_and_solve(
     window = None if T0 is None else prior_window(T0, prep, spec)
     result = _match_solve(feats, prep, spec, window, prior, method=method, seed=seed, **masks)
     if T0 is None and spec.matching.guided:
-        result = guided_passes(result, feats, prep, spec, method=method, seed=seed, **masks)
+        result = guided_search(result, feats, prep, spec, method=method, seed=seed, **masks)
     return result
 
 
@@ -236,6 +238,41 @@ def guided_passes(
     n = int(pose_inliers(T, result.points, result.pixels, prep.K, threshold).sum())
     return dataclasses.replace(current, match_ms=match_ms, pose_ms=pose_ms, initial_pose_inliers=None,
                                kept_initial_pose=False, support=(n, result.num_correspondences))  # fmt: skip
+
+
+def guided_search(
+    result: StageResult,
+    feats: tuple[np.ndarray, ...],
+    prep: Prepared,
+    spec: InferenceSpec,
+    *,
+    method: str | None = None,
+    seed: int = 0,
+    img_patch_mask: np.ndarray | None = None,
+    img_pixel_mask: np.ndarray | None = None,
+) -> StageResult:
+    """Ours (matching.guided_starts k): :func:`guided_passes` from stage 1's pose and from up to k - 1 more
+    starting poses, the sequential-RANSAC modes of ``result``'s unguided matches (:func:`stage1_hypotheses`)
+    -> the run whose pose has the most inliers on the unguided matches (``support``), the first start on ties,
+    so k = 1 is :func:`guided_passes` alone; the times add up over the runs. Support on the unguided matches
+    is the comparable measure: each run's own guided matches are picked near its pose and support any pose."""
+    masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
+    runs = [guided_passes(result, feats, prep, spec, method=method, seed=seed, **masks)]
+    k = spec.matching.guided_starts
+    if k <= 1 or result.T_camera_from_cloud is None:
+        return runs[0]
+    poses, hyp_ms = stage1_hypotheses(result, prep, spec, k, method, seed=seed)
+    threshold = pose_threshold(spec.pose, prep.image_hw[1])
+    for T in poses[1:]:
+        inliers = pose_inliers(T, result.points, result.pixels, prep.K, threshold)
+        start = dataclasses.replace(
+            result, T_camera_from_cloud=T, num_inliers=int(inliers.sum()), inliers=inliers
+        )
+        runs.append(guided_passes(start, feats, prep, spec, method=method, seed=seed, **masks))
+    best = max(range(len(runs)), key=lambda i: ((runs[i].support or (-1, 0))[0], -i))
+    match_ms = result.match_ms + sum(r.match_ms - result.match_ms for r in runs)
+    pose_ms = result.pose_ms + hyp_ms + sum(r.pose_ms - result.pose_ms for r in runs)
+    return dataclasses.replace(runs[best], match_ms=match_ms, pose_ms=pose_ms)
 
 
 def keep_initial_pose(

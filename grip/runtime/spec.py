@@ -78,14 +78,16 @@ class InferenceSpec:
 
 def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
     """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False, the matching's
-    ``prior_radius_*`` and ``guided`` only when set: a model with the defaults writes the manifest it wrote
-    before them)."""
+    ``prior_radius_*``, ``guided`` and ``guided_starts`` only when set: a model with the defaults writes the
+    manifest it wrote before them)."""
     out = dataclasses.asdict(spec)
     out["pyramid"]["neighbor_limits"] = list(spec.pyramid.neighbor_limits)
     out["matching"]["guided"] = [list(radii) for radii in spec.matching.guided]
     for key in ("prior_radius_c", "prior_radius_f", "guided"):
         if out["matching"][key] in (None, []):
             del out["matching"][key]
+    if spec.matching.guided_starts == 1:
+        del out["matching"]["guided_starts"]
     if spec.pose.keep_t0:  # the default, also what a manifest without the key means (PoseSettings)
         del out["pose"]["keep_t0"]
     return out

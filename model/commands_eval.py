@@ -65,6 +65,9 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         cfg = cfg.replace(
             matching=dataclasses.replace(cfg.matching, guided=parse_guided(args.guided, "--guided"))
         )
+    if args.guided_starts is not None:
+        check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
+        cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, guided_starts=args.guided_starts))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -112,7 +115,8 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "keep_t0": stage == 2 and cfg.pnp.keep_t0, "hypotheses": args.hypotheses if stage == 2 else None,
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
-        "guided": format_guided(cfg.matching.guided), "cloud_up": args.cloud_up,
+        "guided": format_guided(cfg.matching.guided), "guided_starts": cfg.matching.guided_starts,
+        "cloud_up": args.cloud_up,
         "step": card.get("step"), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

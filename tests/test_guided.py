@@ -222,9 +222,16 @@ def test_grip_eval_takes_guided_and_records_it(bench, tmp_path, capsys):
 
     out = tmp_path / "eval.json"
     args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test", "--limit", "1",
-            "--threads", "1", "--guided", "none:32/32:16", "--json", str(out)]  # fmt: skip
+            "--threads", "1", "--guided", "none:32/32:16", "--guided-starts", "2",
+            "--json", str(out)]  # fmt: skip
     assert main(args) == 0
-    assert json.loads(out.read_text())["config"]["guided"] == "none:32/32:16"
+    config = json.loads(out.read_text())["config"]
+    assert config["guided"] == "none:32/32:16" and config["guided_starts"] == 2
+    capsys.readouterr()
+    rc = main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test",
+               "--limit", "1", "--guided-starts", "0"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc != 0 and "--guided-starts" in err and "Traceback" not in err
     capsys.readouterr()
     rc = main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test",
                "--limit", "1", "--guided", "32"])  # fmt: skip

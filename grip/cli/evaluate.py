@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "patch / node pairs within C px and pixel / point pairs within F px, once per "
                              "pass ('none': that level unwindowed; 'off': no pass; default: "
                              "matching.guided)")  # fmt: skip
+    parser.add_argument("--guided-starts", type=int, default=None, metavar="K",
+                        help="run the guided passes from up to K (1..8) stage-1 poses, the one with the "
+                             "most unguided support reported (default: matching.guided_starts)")  # fmt: skip
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
@@ -170,6 +173,9 @@ def run_bundle(args: argparse.Namespace) -> int:
         registrar.replace_matching_settings(**window)
     if args.guided is not None:
         registrar.replace_matching_settings(guided=parse_guided(args.guided, "--guided"))
+    if args.guided_starts is not None:
+        check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
+        registrar.replace_matching_settings(guided_starts=args.guided_starts)
     spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:
@@ -208,7 +214,8 @@ def run_bundle(args: argparse.Namespace) -> int:
         "t0_hypothesis": stage == 2 and spec.pose.t0_hypothesis, "keep_t0": stage == 2 and spec.pose.keep_t0,
         "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
         "prior_window": prior_window_config(spec.matching) if stage == 2 else None,
-        "guided": format_guided(spec.matching.guided), "cloud_up": args.cloud_up,
+        "guided": format_guided(spec.matching.guided), "guided_starts": spec.matching.guided_starts,
+        "cloud_up": args.cloud_up,
         "seconds": round(time.time() - t0, 2), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

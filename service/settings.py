@@ -35,6 +35,13 @@ class Settings(BaseSettings):
     api_key: SecretStr | None = Field(
         None, description="when set, required on every route but health/metrics"
     )
+    guided_starts: int | None = Field(
+        None,
+        ge=1,
+        le=8,
+        description="stage 1's guided passes from up to this many starting poses "
+        "(None: the bundle's matching.guided_starts; 1 is the fastest)",
+    )
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
     retry_after_s: int = Field(1, ge=1, description="Retry-After seconds sent with 503")
     warmup: bool = Field(True, description="run one registration before /readyz turns 200")

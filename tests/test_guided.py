@@ -89,7 +89,9 @@ def toy(tmp_path_factory):
 
 
 def _with_guided(spec, guided):
-    return dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided=guided))
+    """``spec`` with these passes from one start (the shipped bundle may have more: _with_starts)."""
+    matching = dataclasses.replace(spec.matching, guided=guided, guided_starts=1)
+    return dataclasses.replace(spec, matching=matching)
 
 
 def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):

@@ -122,16 +122,23 @@ def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):
     assert res.match_ms > first.match_ms  # the passes' time is counted
 
 
-def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy):
-    """Guided passes started from a pose far from the truth (10 deg about the cloud centre and 40 cm): nearly
-    every match found near it is an inlier of it, yet few of the unguided matches are, and the acceptance rule
-    judges those."""
+def _wrong_start(toy):
+    """(spec with passes none:32/32:16 from one start, stage 1's unguided result, that result moved to a pose
+    10 deg about the cloud centre and 40 cm from the truth)."""
     registrar, prep, feats, T_true = toy
     spec = _with_guided(registrar.spec, "none:32/32:16")
     first = pipeline.match_and_solve(feats, prep, _with_guided(spec, ()))
     centre = prep.pyramid.points[0].mean(axis=0)
     T_wrong = pipeline.perturbed_pose(T_true, centre, np.random.default_rng(0), 10.0, 0.4, exact=True)
-    start = dataclasses.replace(first, T_camera_from_cloud=T_wrong)
+    return spec, first, dataclasses.replace(first, T_camera_from_cloud=T_wrong)
+
+
+def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy):
+    """Guided passes started from a pose far from the truth (10 deg about the cloud centre and 40 cm): nearly
+    every match found near it is an inlier of it, yet few of the unguided matches are, and the acceptance rule
+    judges those."""
+    _, prep, feats, _ = toy
+    spec, first, start = _wrong_start(toy)
     res = pipeline.guided_passes(start, feats, prep, spec)
     assert res.num_correspondences > 0 and res.inlier_ratio > 0.5
     n, total = res.support
@@ -158,13 +165,9 @@ def test_guided_starts_is_checked_and_written_only_when_set():
 def test_guided_search_reports_the_start_with_the_most_unguided_support(toy, monkeypatch):
     """Two starts, a pose 10 deg / 40 cm from the truth first and the truth second: the passes from the second
     have more support on the unguided matches, so they are reported although the first start comes first;
-    with one start (or the starts swapped) the search is guided_passes from stage 1's pose alone."""
-    registrar, prep, feats, T_true = toy
-    spec = _with_guided(registrar.spec, "none:32/32:16")
-    first = pipeline.match_and_solve(feats, prep, _with_guided(spec, ()))
-    centre = prep.pyramid.points[0].mean(axis=0)
-    T_wrong = pipeline.perturbed_pose(T_true, centre, np.random.default_rng(0), 10.0, 0.4, exact=True)
-    wrong = dataclasses.replace(first, T_camera_from_cloud=T_wrong)
+    with one start the search is guided_passes from stage 1's pose alone."""
+    _, prep, feats, T_true = toy
+    spec, first, wrong = _wrong_start(toy)
     from_wrong = pipeline.guided_passes(wrong, feats, prep, spec)
     true = dataclasses.replace(first, T_camera_from_cloud=T_true)
     from_true = pipeline.guided_passes(true, feats, prep, spec)

@@ -262,12 +262,8 @@ def guided_search(
     if k <= 1 or result.T_camera_from_cloud is None:
         return runs[0]
     poses, hyp_ms = stage1_hypotheses(result, prep, spec, k, method, seed=seed)
-    threshold = pose_threshold(spec.pose, prep.image_hw[1])
-    for T in poses[1:]:
-        inliers = pose_inliers(T, result.points, result.pixels, prep.K, threshold)
-        start = dataclasses.replace(
-            result, T_camera_from_cloud=T, num_inliers=int(inliers.sum()), inliers=inliers
-        )
+    for T in poses[1:]:  # the passes read only the start's pose (and its unguided matches)
+        start = dataclasses.replace(result, T_camera_from_cloud=T)
         runs.append(guided_passes(start, feats, prep, spec, method=method, seed=seed, **masks))
     best = max(range(len(runs)), key=lambda i: ((runs[i].support or (-1, 0))[0], -i))
     match_ms = result.match_ms + sum(r.match_ms - result.match_ms for r in runs)

@@ -79,8 +79,8 @@ def with_setting(cfg, setting: dict[str, float | int]):
     return cfg.replace(pnp=dataclasses.replace(cfg.pnp, **pnp)) if pnp else cfg
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_pair_arguments(p: argparse.ArgumentParser) -> None:
+    """CHECKPOINT, --bench, --split, --pairs, --shard: the tuning pairs of a sweep (:func:`tuning_pairs`)."""
     p.add_argument("checkpoint")
     p.add_argument("--bench", required=True)
     p.add_argument("--split", default="val")
@@ -88,6 +88,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shard", default=None, metavar="I/N",
                    help="only the pairs i %% N == I, as grip eval (then --pairs spreads over those), e.g. to "
                         "tune on val pairs apart from the ones a comparison reports")  # fmt: skip
+
+
+def tuning_pairs(n: int, args: argparse.Namespace) -> list[int]:
+    """Indices of the pairs a sweep scores among a split's ``n``: ``--shard``'s, then ``--pairs`` spread over
+    them (0: all)."""
+    from grip.runtime.evaluation import pair_indices
+    from model.train import spread_indices
+
+    shard = pair_indices(n, args.shard)
+    return list(shard) if args.pairs <= 0 else [shard[int(k)] for k in spread_indices(len(shard), args.pairs)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_pair_arguments(p)
     p.add_argument("--grid", nargs="+", default=[], metavar="NAME=V1,V2")
     p.add_argument("--json", help="write every row here")
     args = p.parse_args(argv)
@@ -98,15 +113,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from grip import metrics
-    from grip.runtime.evaluation import pair_indices
     from model.data import PairDataset
     from model.inference import features_numpy, load_checkpoint, match_and_solve, pair_result
-    from model.train import spread_indices
 
     net, cfg, card = load_checkpoint(args.checkpoint)
     ds = PairDataset(args.bench, args.split, cfg, train=False)
-    shard = pair_indices(len(ds), args.shard)
-    index = shard if args.pairs <= 0 else [shard[int(k)] for k in spread_indices(len(shard), args.pairs)]
+    index = tuning_pairs(len(ds), args)
     settings = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())] or [{}]
     results: list[list[metrics.PairResult]] = [[] for _ in settings]
     for i in tqdm(list(index), desc="pairs", unit="pair"):

@@ -33,7 +33,7 @@ from grip.runtime.evaluation import (
     t0_pair,
 )
 from grip.runtime.matching import format_guided, parse_guided
-from grip.runtime.pipeline import check_hypotheses
+from grip.runtime.pipeline import check_hypotheses, check_screen
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
 
@@ -68,6 +68,9 @@ def run_checkpoint(args: argparse.Namespace) -> int:
     if args.guided_starts is not None:
         check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
         cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, guided_starts=args.guided_starts))
+    if args.guided_screen is not None:
+        screen = check_screen(args.guided_screen)
+        cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, guided_screen=screen))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage
     if stage > ckpt_stage:
@@ -116,7 +119,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         "pairs_evaluated": len(indices), "seconds": round(time.time() - t0, 2),
         "prior_window": prior_window_config(cfg.matching) if stage == 2 else None,
         "guided": format_guided(cfg.matching.guided), "guided_starts": cfg.matching.guided_starts,
-        "cloud_up": args.cloud_up,
+        "guided_screen": cfg.matching.guided_screen, "cloud_up": args.cloud_up,
         "step": card.get("step"), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

@@ -146,8 +146,9 @@ def test_windowed_matches_support_any_pose_so_acceptance_does_not_count_them(toy
     assert not pipeline.accept(res, spec.acceptance)[0]
 
 
-def _with_starts(spec, k):
-    return dataclasses.replace(spec, matching=dataclasses.replace(spec.matching, guided_starts=k))
+def _with_starts(spec, k, screen=0):
+    matching = dataclasses.replace(spec.matching, guided_starts=k, guided_screen=screen)
+    return dataclasses.replace(spec, matching=matching)
 
 
 def test_guided_starts_is_checked_and_written_only_when_set():
@@ -199,6 +200,73 @@ def test_guided_search_reports_the_start_with_the_most_unguided_support(toy, mon
     assert res.pose_ms == pytest.approx(first.pose_ms + 1.5 + sum(r.pose_ms - first.pose_ms for r in runs))
 
 
+def test_passes_run_in_two_parts_are_the_passes(toy):
+    """The first pass, then the rest from its result with the same unguided matches: the same pose, matches
+    and support as all passes at once (what lets the screen continue a start instead of rerunning it)."""
+    _, prep, feats, _ = toy
+    spec, first, wrong = _wrong_start(toy)
+    passes = spec.matching.guided
+    assert len(passes) == 2
+    whole = pipeline.guided_passes(wrong, feats, prep, spec)
+    head = pipeline.guided_passes(wrong, feats, prep, spec, passes=passes[:1])
+    tail = pipeline.guided_passes(head, feats, prep, spec, passes=passes[1:], unguided=wrong)
+    np.testing.assert_array_equal(tail.T_camera_from_cloud, whole.T_camera_from_cloud)
+    np.testing.assert_array_equal(tail.points, whole.points)
+    assert tail.support == whole.support and tail.num_inliers == whole.num_inliers
+    assert head.support[1] == tail.support[1] == first.num_correspondences
+    # without `unguided` the tail would count support on the first pass's guided matches instead
+    alone = pipeline.guided_passes(head, feats, prep, spec, passes=passes[1:])
+    assert alone.support[1] == head.num_correspondences != first.num_correspondences
+
+
+def test_screened_search_runs_the_rest_from_the_best_start_only(toy, monkeypatch):
+    """guided_screen 1 with two passes and two starts (10 deg / 40 cm off, then the truth): each start runs
+    one pass, the truth's has more unguided support and alone runs the second; the result is the truth's full
+    run, and the time counts both screening passes and the continuation."""
+    _, prep, feats, T_true = toy
+    spec, first, wrong = _wrong_start(toy)
+    true = dataclasses.replace(first, T_camera_from_cloud=T_true)
+    from_true = pipeline.guided_passes(true, feats, prep, spec)
+    monkeypatch.setattr(
+        pipeline, "stage1_hypotheses", lambda r, p, s, k, m, *, seed=0: ([r.T_camera_from_cloud, T_true], 0.0)
+    )
+    calls = []
+    passes = pipeline.guided_passes
+
+    def spy(start, *args, **kwargs):
+        calls.append((start, kwargs.get("passes"), passes(start, *args, **kwargs)))
+        return calls[-1][2]
+
+    monkeypatch.setattr(pipeline, "guided_passes", spy)
+    res = pipeline.guided_search(wrong, feats, prep, _with_starts(spec, 2, 1))
+    assert [len(c[1]) for c in calls] == [1, 1, 1]
+    (_, _, screen_wrong), (_, _, screen_true), (cont_in, _, cont_out) = calls
+    assert screen_true.support[0] > screen_wrong.support[0]
+    np.testing.assert_array_equal(cont_in.T_camera_from_cloud, screen_true.T_camera_from_cloud)
+    np.testing.assert_allclose(res.T_camera_from_cloud, from_true.T_camera_from_cloud)
+    assert res.support == from_true.support
+    spent = (
+        first.match_ms + (screen_wrong.match_ms - first.match_ms) + (screen_true.match_ms - first.match_ms)
+    )
+    assert cont_in.match_ms == pytest.approx(spent) and res.match_ms > spent
+    # a screen as deep as the passes is no screen: two full runs, no continuation
+    calls.clear()
+    full = pipeline.guided_search(wrong, feats, prep, _with_starts(spec, 2, 2))
+    assert [len(c[1]) for c in calls] == [2, 2] and full.support == from_true.support
+
+
+def test_guided_screen_is_checked_and_written_only_when_set():
+    for bad in (-1, 1.5, True, "1"):
+        with pytest.raises(GripInputError, match="guided_screen"):
+            MatchingConfig(guided_screen=bad)
+    from grip.runtime.bundle import DEFAULT_BUNDLE
+
+    spec = spec_from_json(json.loads((DEFAULT_BUNDLE / "manifest.json").read_text())["inference"])
+    assert "guided_screen" not in spec_to_json(_with_starts(spec, 3, 0))["matching"]
+    data = json.loads(json.dumps(spec_to_json(_with_starts(spec, 3, 2))))
+    assert data["matching"]["guided_screen"] == 2 and spec_from_json(data).matching.guided_screen == 2
+
+
 def test_more_starts_never_report_less_unguided_support(toy):
     registrar, prep, feats, _ = toy
     spec = _with_guided(registrar.spec, "none:32/32:16")
@@ -227,11 +295,13 @@ def test_grip_eval_takes_guided_and_records_it(bench, tmp_path, capsys):
 
     out = tmp_path / "eval.json"
     args = ["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test", "--limit", "1",
-            "--threads", "1", "--guided", "none:32/32:16", "--guided-starts", "2",
+            "--threads", "1", "--guided", "none:32/32:16", "--guided-starts", "2", "--guided-screen", "1",
             "--json", str(out)]  # fmt: skip
     assert main(args) == 0
     config = json.loads(out.read_text())["config"]
-    assert config["guided"] == "none:32/32:16" and config["guided_starts"] == 2
+    assert (
+        config["guided"] == "none:32/32:16" and config["guided_starts"] == 2 and config["guided_screen"] == 1
+    )
     capsys.readouterr()
     rc = main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test",
                "--limit", "1", "--guided-starts", "0"])  # fmt: skip
@@ -242,3 +312,8 @@ def test_grip_eval_takes_guided_and_records_it(bench, tmp_path, capsys):
                "--limit", "1", "--guided", "32"])  # fmt: skip
     err = capsys.readouterr().err
     assert rc != 0 and "--guided" in err and "Traceback" not in err
+    capsys.readouterr()
+    rc = main(["eval", "--bundle", str(DEFAULT_BUNDLE), "--bench", str(bench), "--split", "test",
+               "--limit", "1", "--guided-screen", "-1"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc != 0 and "--guided-screen" in err and "Traceback" not in err

@@ -45,7 +45,7 @@ from grip.runtime.evaluation import (
     t0_pair,
 )
 from grip.runtime.matching import format_guided, parse_guided
-from grip.runtime.pipeline import check_hypotheses
+from grip.runtime.pipeline import check_hypotheses, check_screen
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,6 +91,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--guided-starts", type=int, default=None, metavar="K",
                         help="run the guided passes from up to K (1..8) stage-1 poses, the one with the "
                              "most unguided support reported (default: matching.guided_starts)")  # fmt: skip
+    parser.add_argument("--guided-screen", type=int, default=None, metavar="D",
+                        help="with several starts: each runs the first D guided passes, the best-supported "
+                             "one the rest (0: all; default: matching.guided_screen)")  # fmt: skip
     parser.add_argument("--hypotheses", type=int, default=1, metavar="K",
                         help="stage 2 at up to K (1..8) distinct stage-1 poses, the best-supported one "
                              "reported (default 1)")  # fmt: skip
@@ -176,6 +179,8 @@ def run_bundle(args: argparse.Namespace) -> int:
     if args.guided_starts is not None:
         check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
         registrar.replace_matching_settings(guided_starts=args.guided_starts)
+    if args.guided_screen is not None:
+        registrar.replace_matching_settings(guided_screen=check_screen(args.guided_screen))
     spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:
@@ -215,7 +220,7 @@ def run_bundle(args: argparse.Namespace) -> int:
         "hypotheses": args.hypotheses if stage == 2 else None, "pairs_evaluated": len(indices),
         "prior_window": prior_window_config(spec.matching) if stage == 2 else None,
         "guided": format_guided(spec.matching.guided), "guided_starts": spec.matching.guided_starts,
-        "cloud_up": args.cloud_up,
+        "guided_screen": spec.matching.guided_screen, "cloud_up": args.cloud_up,
         "seconds": round(time.time() - t0, 2), "shard": args.shard, "scenes": scenes, "limit": args.limit,
     })  # fmt: skip
     if stage == 2:

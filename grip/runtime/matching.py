@@ -18,7 +18,8 @@ where the pose projects the nodes and points (the T0 window of stage 2), once pe
 ``"C:F/C:F"``, ``none`` for an unwindowed level, ``off`` for no pass (:func:`parse_guided`).
 ``guided_starts`` k (ours) runs the passes from up to k poses: stage 1's own, then the sequential-RANSAC modes
 of its unguided matches; the pose with the most support on the unguided matches is reported
-(grip.runtime.pipeline.guided_search).
+(grip.runtime.pipeline.guided_search). ``guided_screen`` d (ours) picks that start after its first d passes
+and runs the rest of the passes from it alone (0: every start runs every pass).
 """
 
 from __future__ import annotations
@@ -93,6 +94,9 @@ class MatchingConfig:
     guided: tuple[Radii, ...] = ()
     # the guided passes' starting poses (ours): stage 1's own, then up to k - 1 sequential-RANSAC modes
     guided_starts: int = 1
+    # with several starts (ours): the passes each start runs before the one with the most unguided support is
+    # picked and runs the rest alone; 0 (or >= the number of passes): every start runs every pass
+    guided_screen: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "guided", parse_guided(self.guided))
@@ -100,6 +104,10 @@ class MatchingConfig:
         if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_GUIDED_STARTS:
             message = f"must be an integer 1..{MAX_GUIDED_STARTS}, got {k!r}"
             raise GripInputError("matching.guided_starts", message, field="guided_starts")
+        d = self.guided_screen
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            message = f"must be an integer >= 0 (0: every pass), got {d!r}"
+            raise GripInputError("matching.guided_screen", message, field="guided_screen")
 
 
 @dataclass(frozen=True)

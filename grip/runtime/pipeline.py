@@ -216,28 +216,34 @@ def guided_passes(
     seed: int = 0,
     img_patch_mask: np.ndarray | None = None,
     img_pixel_mask: np.ndarray | None = None,
+    passes: tuple[Radii, ...] | None = None,
+    unguided: StageResult | None = None,
 ) -> StageResult:
     """Ours (matching.guided): stage 1's ``result`` refined by matching the same features again near where its
-    pose T projects the nodes and points, once per (C, F) window of matching.guided (:func:`prior_window`),
-    each PnP with T as its first hypothesis, and T kept unless the new pose has more inliers on the new
-    matches (:func:`keep_initial_pose`; a pass whose PnP fails keeps T). The result carries ``support``: its
-    pose's (inliers, correspondences) on ``result``'s unguided matches, for the acceptance rule; the times
-    add up over the passes."""
-    if result.T_camera_from_cloud is None or not spec.matching.guided:
+    pose T projects the nodes and points, once per (C, F) window of ``passes`` (default matching.guided;
+    :func:`prior_window`), each PnP with T as its first hypothesis, and T kept unless the new pose has more
+    inliers on the new matches (:func:`keep_initial_pose`; a pass whose PnP fails keeps T). The result carries
+    ``support``: its pose's (inliers, correspondences) on the ``unguided`` matches (default ``result``'s), for
+    the acceptance rule; the times add up over the passes. Running passes[:d] and then passes[d:] from that
+    result (with the same ``unguided``) is running them all."""
+    passes = spec.matching.guided if passes is None else passes
+    unguided = result if unguided is None else unguided
+    if result.T_camera_from_cloud is None or not passes:
         return result
     threshold = pose_threshold(spec.pose, prep.image_hw[1])
     masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
     current, match_ms, pose_ms = result, result.match_ms, result.pose_ms
-    for radii in spec.matching.guided:
+    for radii in passes:
         T = current.T_camera_from_cloud
         window = prior_window(T, prep, spec, radii)
         step = _match_solve(feats, prep, spec, window, T, method=method, seed=seed, **masks)
         match_ms, pose_ms = match_ms + step.match_ms, pose_ms + step.pose_ms
         current = keep_initial_pose(step, T, prep.K, threshold)
     T = current.T_camera_from_cloud
-    n = int(pose_inliers(T, result.points, result.pixels, prep.K, threshold).sum())
+    n = int(pose_inliers(T, unguided.points, unguided.pixels, prep.K, threshold).sum())
+    support = (n, unguided.num_correspondences)
     return dataclasses.replace(current, match_ms=match_ms, pose_ms=pose_ms, initial_pose_inliers=None,
-                               kept_initial_pose=False, support=(n, result.num_correspondences))  # fmt: skip
+                               kept_initial_pose=False, support=support)  # fmt: skip
 
 
 def guided_search(
@@ -251,24 +257,33 @@ def guided_search(
     img_patch_mask: np.ndarray | None = None,
     img_pixel_mask: np.ndarray | None = None,
 ) -> StageResult:
-    """Ours (matching.guided_starts k): :func:`guided_passes` from stage 1's pose and from up to k - 1 more
-    starting poses, the sequential-RANSAC modes of ``result``'s unguided matches (:func:`stage1_hypotheses`)
-    -> the run whose pose has the most inliers on the unguided matches (``support``), the first start on ties,
-    so k = 1 is :func:`guided_passes` alone; the times add up over the runs. Support on the unguided matches
-    is the comparable measure: each run's own guided matches are picked near its pose and support any pose."""
+    """Ours (matching.guided_starts k, guided_screen d): :func:`guided_passes` from stage 1's pose and from
+    up to k - 1 more starting poses, the sequential-RANSAC modes of ``result``'s unguided matches
+    (:func:`stage1_hypotheses`) -> the run whose pose has the most inliers on the unguided matches
+    (``support``), the first start on ties, so k = 1 is :func:`guided_passes` alone. With 0 < d < the number
+    of passes every start runs only the first d passes, and the picked one then runs the rest. The times add
+    up over the runs. Support on the unguided matches is the comparable measure: each run's own guided
+    matches are picked near its pose and support any pose."""
     masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
-    runs = [guided_passes(result, feats, prep, spec, method=method, seed=seed, **masks)]
-    k = spec.matching.guided_starts
+    k, passes = spec.matching.guided_starts, spec.matching.guided
     if k <= 1 or result.T_camera_from_cloud is None:
-        return runs[0]
+        return guided_passes(result, feats, prep, spec, method=method, seed=seed, **masks)
+    d = spec.matching.guided_screen
+    d = len(passes) if d <= 0 else min(d, len(passes))
     poses, hyp_ms = stage1_hypotheses(result, prep, spec, k, method, seed=seed)
-    for T in poses[1:]:  # the passes read only the start's pose (and its unguided matches)
+    runs = []
+    for T in poses:  # the passes read only the start's pose (and its unguided matches)
         start = dataclasses.replace(result, T_camera_from_cloud=T)
-        runs.append(guided_passes(start, feats, prep, spec, method=method, seed=seed, **masks))
+        runs.append(guided_passes(start, feats, prep, spec, method=method, seed=seed, passes=passes[:d],
+                                  unguided=result, **masks))  # fmt: skip
     best = max(range(len(runs)), key=lambda i: ((runs[i].support or (-1, 0))[0], -i))
     match_ms = result.match_ms + sum(r.match_ms - result.match_ms for r in runs)
     pose_ms = result.pose_ms + hyp_ms + sum(r.pose_ms - result.pose_ms for r in runs)
-    return dataclasses.replace(runs[best], match_ms=match_ms, pose_ms=pose_ms)
+    picked = dataclasses.replace(runs[best], match_ms=match_ms, pose_ms=pose_ms)
+    if d == len(passes):
+        return picked
+    return guided_passes(picked, feats, prep, spec, method=method, seed=seed, passes=passes[d:],
+                         unguided=result, **masks)  # fmt: skip
 
 
 def keep_initial_pose(
@@ -311,6 +326,14 @@ def check_hypotheses(hypotheses: Any, source: str = "hypotheses") -> int:
     if not 1 <= int(hypotheses) <= MAX_HYPOTHESES:
         raise GripInputError(source, f"must be 1..{MAX_HYPOTHESES}, got {hypotheses}", field="hypotheses")
     return int(hypotheses)
+
+
+def check_screen(depth: Any, source: str = "--guided-screen") -> int:
+    """matching.guided_screen from a flag: an int >= 0; GripInputError naming ``source`` otherwise."""
+    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or int(depth) < 0:
+        raise GripInputError(source, f"must be an integer >= 0 (0: every pass), got {depth!r}",
+                             field="guided_screen")  # fmt: skip
+    return int(depth)
 
 
 def stage1_hypotheses(

@@ -78,8 +78,8 @@ class InferenceSpec:
 
 def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
     """JSON-friendly dict (tuples become lists; ``pose.keep_t0`` only when it is False, the matching's
-    ``prior_radius_*``, ``guided`` and ``guided_starts`` only when set: a model with the defaults writes the
-    manifest it wrote before them)."""
+    ``prior_radius_*``, ``guided``, ``guided_starts`` and ``guided_screen`` only when set: a model with the
+    defaults writes the manifest it wrote before them)."""
     out = dataclasses.asdict(spec)
     out["pyramid"]["neighbor_limits"] = list(spec.pyramid.neighbor_limits)
     out["matching"]["guided"] = [list(radii) for radii in spec.matching.guided]
@@ -88,6 +88,8 @@ def spec_to_json(spec: InferenceSpec) -> dict[str, Any]:
             del out["matching"][key]
     if spec.matching.guided_starts == 1:
         del out["matching"]["guided_starts"]
+    if spec.matching.guided_screen == 0:
+        del out["matching"]["guided_screen"]
     if spec.pose.keep_t0:  # the default, also what a manifest without the key means (PoseSettings)
         del out["pose"]["keep_t0"]
     return out

@@ -102,7 +102,9 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    model = ModelState(settings.bundle, settings.ort_threads, settings.warmup, settings.guided_starts)
+    model = ModelState(
+        settings.bundle, settings.ort_threads, settings.warmup, settings.guided_starts, settings.guided_screen
+    )
     pool = WorkerPool(settings.concurrency, settings.queue_size)
     metrics = Metrics(lambda: pool.in_flight, lambda: pool.queue_depth)
     retry = {"Retry-After": str(settings.retry_after_s)}

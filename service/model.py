@@ -31,16 +31,25 @@ def warmup_inputs(input_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np
 
 
 class ModelState:
-    """Loads ``bundle`` with ``ort_threads`` onnxruntime threads (``guided_starts``: replaces the bundle's
-    matching.guided_starts when given); thread-safe status."""
+    """Loads ``bundle`` with ``ort_threads`` onnxruntime threads (``guided_starts``, ``guided_screen``:
+    replace the bundle's matching settings of those names when given); thread-safe status."""
 
     def __init__(
-        self, bundle: Path, ort_threads: int | None, warmup: bool = True, guided_starts: int | None = None
+        self,
+        bundle: Path,
+        ort_threads: int | None,
+        warmup: bool = True,
+        guided_starts: int | None = None,
+        guided_screen: int | None = None,
     ) -> None:
         self.bundle = Path(bundle)
         self.ort_threads = ort_threads
         self.warmup = warmup
-        self.guided_starts = guided_starts
+        self.matching = {
+            k: v
+            for k, v in (("guided_starts", guided_starts), ("guided_screen", guided_screen))
+            if v is not None
+        }
         self.registrar: Registrar | None = None
         self.status: Status = "loading"
         self.detail: str | None = "loading the bundle"
@@ -54,8 +63,8 @@ class ModelState:
         """Blocking: load and warm up (run it on a thread)."""
         try:
             registrar = Registrar(self.bundle, intra_op_threads=self.ort_threads)
-            if self.guided_starts is not None:
-                registrar.replace_matching_settings(guided_starts=self.guided_starts)
+            if self.matching:
+                registrar.replace_matching_settings(**self.matching)
             if self.warmup:
                 image, cloud, K = warmup_inputs(registrar.spec.input_hw)
                 pose = np.eye(4) if registrar.stages == 2 else None

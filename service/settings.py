@@ -42,6 +42,12 @@ class Settings(BaseSettings):
         description="stage 1's guided passes from up to this many starting poses "
         "(None: the bundle's matching.guided_starts; 1 is the fastest)",
     )
+    guided_screen: int | None = Field(
+        None,
+        ge=0,
+        description="with several starts: the guided passes each start runs before the best-supported one "
+        "runs the rest (None: the bundle's matching.guided_screen; 0: every start every pass)",
+    )
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
     retry_after_s: int = Field(1, ge=1, description="Retry-After seconds sent with 503")
     warmup: bool = Field(True, description="run one registration before /readyz turns 200")

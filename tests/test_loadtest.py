@@ -390,9 +390,8 @@ def test_load_test_end_to_end(server, tmp_path, capsys, monkeypatch):
     assert report["server"]["model"]["name"] == shipped["name"]
     for lv, c in zip(report["levels"], (1, 2), strict=True):
         assert lv["concurrency"] == c and lv["requests"] == lv["ok"] == 3 and lv["errors"] == {}
-        assert (
-            lv["stop"] == "requests" and 0 <= lv["success"] <= 3 and lv["success_share"] == lv["success"] / 3
-        )
+        assert lv["stop"] == "requests" and 0 <= lv["success"] <= 3
+        assert lv["success_share"] == round(lv["success"] / 3, 3)  # the report rounds floats to 3 decimals
         assert lv["throughput_rps"]["ok"] == pytest.approx(3 / lv["wall_s"], rel=1e-3)
         lat = lv["latency_ms"]
         assert 0 < lat["p50"] <= lat["p90"] <= lat["p99"] <= lat["max"] <= 1000 * lv["wall_s"]

@@ -119,7 +119,9 @@ def test_one_pass_matches_inside_the_window_of_stage_1s_pose(toy):
     assert int(pose_inliers(T1, res.points, res.pixels, prep.K, threshold).sum()) <= res.num_inliers
     n = int(pose_inliers(T, first.points, first.pixels, prep.K, threshold).sum())
     assert res.support == (n, first.num_correspondences)
-    assert res.match_ms > first.match_ms  # the passes' time is counted
+    # the passes' time is counted on top of the result they start from (not against `first`'s own run: a
+    # separate timing of the unguided matching, which may be slower than res's)
+    assert pipeline.guided_passes(first, feats, prep, guided_spec).match_ms > first.match_ms
 
 
 def _wrong_start(toy):

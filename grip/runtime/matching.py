@@ -127,12 +127,42 @@ class PriorWindow:
 
 def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     """|a_i - b_j| <= radius for (..., A, 2) x (..., B, 2) -> (..., A, B) bool (NaN: False)."""
+    return within_sq(a, b) <= radius * radius
+
+
+def within_fast(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """:func:`within` (float64 (..., A, 2) x (..., B, 2) -> (..., A, B) bool, the same mask) in a third of its
+    time: the squared distances in float32, then the entries that float32 cannot decide, |d^2 - r^2| under a
+    bound on its rounding (2^-19 (r S + r^2) with S = max |a| + r; the error is below 2^-24 (12 r S + 3 r^2)
+    there), decided again in float64 by :func:`within`'s own arithmetic. A ``b`` with a coordinate beyond S
+    is farther than r from every ``a`` and is never within, nor is a NaN / inf one. Keep the small side in
+    ``a`` (pixels; the projections, which can be huge, in ``b``): S and so the entries to decide again grow
+    with max |a|."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    finite_a = np.abs(a[np.isfinite(a)])
+    scale = (float(finite_a.max()) if finite_a.size else 0.0) + float(radius)
+    b = np.where(
+        (np.abs(b) <= scale).all(axis=-1, keepdims=True), b, np.nan
+    )  # too far (or NaN): never within
+    d2 = within_sq(a.astype(np.float32), b.astype(np.float32))
+    r2 = float(radius) * float(radius)
+    out = d2 <= r2
+    near = np.flatnonzero(np.abs(d2 - np.float32(r2)) <= 2.0**-19 * (float(radius) * scale + r2))
+    if near.size:
+        *batch, i, j = np.unravel_index(near, d2.shape)
+        pairs_a, pairs_b = a[(*batch, i)][:, None], b[(*batch, j)][:, None]  # (n, 1, 2) each
+        out.flat[near] = within(pairs_a, pairs_b, radius).reshape(-1)
+    return out
+
+
+def within_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distances |a_i - b_j|^2 for (..., A, 2) x (..., B, 2) -> (..., A, B), in the inputs' dtype."""
     du = a[..., :, None, 0] - b[..., None, :, 0]  # per coordinate: no (..., A, B, 2) temporary to reduce
     dv = a[..., :, None, 1] - b[..., None, :, 1]
     du *= du
     dv *= dv
     du += dv
-    return du <= radius * radius
+    return du
 
 
 @dataclass
@@ -187,23 +217,18 @@ def grid_pixels(height: int, width: int, stride: float) -> np.ndarray:
     return (uv + 0.5) * stride - 0.5
 
 
-def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
-    """Mask of entries in both their row's and their column's top-k. sim (..., A, B) -> bool same shape.
-    Entries equal to -inf never count."""
-    a, b = sim.shape[-2], sim.shape[-1]
-    kr, kc = min(k, b), min(k, a)
-    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
-    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
-    return (sim >= row_thr) & (sim >= col_thr) & np.isfinite(sim)
+def _kth_largest(sim: np.ndarray, k: int, axis: int) -> np.ndarray:
+    """The k-th largest entry of ``sim`` along ``axis`` (k capped at that axis's length), kept as a length-1
+    axis. k = 1 is the largest (NaN ignored, as np.partition ranks it), without the partition's cost."""
+    k = min(k, sim.shape[axis])
+    if k == 1:
+        return np.fmax.reduce(sim, axis=axis, keepdims=True)
+    return -np.take(np.partition(-sim, k - 1, axis=axis), [k - 1], axis=axis)
 
 
-def _topk_either(sim: np.ndarray, k: int) -> np.ndarray:
-    """Mask of entries in their row's or their column's top-k (finite entries only). sim (A, B)."""
-    a, b = sim.shape
-    kr, kc = min(k, b), min(k, a)
-    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
-    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
-    return ((sim >= row_thr) | (sim >= col_thr)) & np.isfinite(sim)
+def coarse_similarity(img_feats_c: np.ndarray, pcd_feats_c: np.ndarray) -> np.ndarray:
+    """Cosine similarity of every patch / node pair: (M, C) x (N_c, C) -> (M, N_c) float32."""
+    return np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T
 
 
 def coarse_matching(
@@ -216,13 +241,18 @@ def coarse_matching(
     max_distance: float = 0.75,
     min_pairs: int = 96,
     allowed: np.ndarray | None = None,
+    similarity: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mutual top-k patch/node pairs. Pairs are kept if their feature distance
     sqrt(2 - 2 cos) <= ``max_distance``; when fewer pass, the ``min_pairs`` best mutual pairs are kept,
     and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
-    ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all).
+    ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all). ``similarity``: their
+    :func:`coarse_similarity`, when already computed (it is read, not changed).
     Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
-    sim = np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T  # (M, N_c)
+    if similarity is None:
+        sim = coarse_similarity(img_feats_c, pcd_feats_c)  # (M, N_c)
+    else:
+        sim = np.array(similarity, np.float32)  # a copy: the masks below write into it
     if allowed is not None:
         sim[~np.asarray(allowed, bool)] = -np.inf
     if img_mask is not None:
@@ -232,7 +262,9 @@ def coarse_matching(
     if sim.size == 0 or not np.isfinite(sim).any():
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0, np.float32)
-    mutual = _mutual_topk(sim, k)
+    in_row, in_col = sim >= _kth_largest(sim, k, -1), sim >= _kth_largest(sim, k, -2)
+    finite = np.isfinite(sim)
+    mutual = in_row & in_col & finite
     img_idx, pcd_idx = np.nonzero(mutual)
     scores = sim[img_idx, pcd_idx]
     order = np.argsort(-scores, kind="stable")
@@ -243,7 +275,7 @@ def coarse_matching(
         keep = np.arange(len(scores)) < min_pairs
     img_idx, pcd_idx, scores = img_idx[keep], pcd_idx[keep], scores[keep]
     if len(scores) < min_pairs:  # too few mutual pairs: add the best one-sided top-k pairs
-        one_sided = _topk_either(sim, k) & ~mutual
+        one_sided = (in_row ^ in_col) & finite  # in one top-k but not both
         ei, ep = np.nonzero(one_sided)
         es = sim[ei, ep]
         take = np.argsort(-es, kind="stable")[: min_pairs - len(scores)]
@@ -272,29 +304,26 @@ def fine_matching(
     pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,); ``window`` (pixel_uv (H_f*W_f, 2), point_uv
     (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
     indices and cosine scores (K,), unsorted."""
-    if len(coarse_img) == 0:
+    pcd = np.asarray(pcd_feats_f, np.float32)
+    if len(coarse_img) == 0 or len(pcd) == 0:
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0, np.float32)
     pix = img_patch_index[coarse_img]  # (P, R)
-    pts = pcd_patch_index[coarse_pcd]  # (P, S)
-    pts_mask = pcd_patch_mask[coarse_pcd]  # (P, S)
+    pts = pcd_patch_index[coarse_pcd]  # (P, S), padded with N_f
+    pts_in = np.minimum(pts, len(pcd) - 1)  # the padding reads a real point and is masked below
     img_f = np.asarray(img_feats_f, np.float32)[pix]  # (P, R, C)
-    pcd_pad = np.concatenate(
-        [np.asarray(pcd_feats_f, np.float32), np.zeros((1, pcd_feats_f.shape[1]), np.float32)]
-    )
-    pcd_f = pcd_pad[np.minimum(pts, len(pcd_feats_f))]  # (P, S, C)
-    sim = np.einsum("prc,psc->prs", img_f, pcd_f)
-    sim[~np.broadcast_to(pts_mask[:, None, :], sim.shape)] = -np.inf
+    sim = np.matmul(img_f, pcd[pts_in].transpose(0, 2, 1))  # (P, R, S): BLAS, not einsum's loop
+    ok = np.asarray(pcd_patch_mask, bool)[coarse_pcd][:, None, :]  # (P, 1, S)
     if img_pixel_mask is not None:
-        pm = np.asarray(img_pixel_mask, bool)[pix]  # (P, R)
-        sim[~np.broadcast_to(pm[:, :, None], sim.shape)] = -np.inf
+        ok = ok & np.asarray(img_pixel_mask, bool)[pix][:, :, None]
     if window is not None:
         pixel_uv, point_uv, radius = window
-        point_pad = np.concatenate([np.asarray(point_uv, np.float64), np.full((1, 2), np.nan)])
-        sim[~within(np.asarray(pixel_uv, np.float64)[pix], point_pad[np.minimum(pts, len(point_uv))],
-                    radius)] = -np.inf  # fmt: skip
-    mutual = _mutual_topk(sim, k) & (sim > min_similarity)
-    p, r, s = np.nonzero(mutual)
+        point_at = np.asarray(point_uv, np.float64)[pts_in]  # (P, S, 2)
+        point_at[pts >= len(point_uv)] = np.nan
+        ok = ok & within_fast(np.asarray(pixel_uv, np.float64)[pix], point_at, radius)
+    sim[~np.broadcast_to(ok, sim.shape)] = -np.inf
+    best = (sim >= _kth_largest(sim, k, -1)) & (sim >= _kth_largest(sim, k, -2)) & (sim > min_similarity)
+    p, r, s = np.unravel_index(np.flatnonzero(best), sim.shape)  # one flat scan, not a 3-D nonzero
     return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), sim[p, r, s].astype(np.float32)
 
 
@@ -325,13 +354,15 @@ def match(
     img_patch_mask: np.ndarray | None = None,
     img_pixel_mask: np.ndarray | None = None,
     prior: PriorWindow | None = None,
+    coarse_sim: np.ndarray | None = None,
 ) -> Correspondences:
     """Coarse mutual top-k -> fine mutual top-k -> best ``config.max_correspondences`` (see module doc).
     ``img_patch_mask`` (M,) / ``img_pixel_mask`` (H_f*W_f,) mask patches/pixels without valid depth when
-    depth is known (never at inference without depth); ``prior``: match only near T0's projections."""
+    depth is known (never at inference without depth); ``prior``: match only near T0's projections;
+    ``coarse_sim``: :func:`coarse_similarity` of the coarse features, when already computed."""
     allowed = window = None
     if prior is not None and prior.radius_c is not None:
-        allowed = within(prior.patch_uv, prior.node_uv, prior.radius_c)
+        allowed = within_fast(prior.patch_uv, prior.node_uv, prior.radius_c)
     if prior is not None and prior.radius_f is not None:
         window = (prior.pixel_uv, prior.point_uv, prior.radius_f)
     ci, cp, cs = coarse_matching(
@@ -343,6 +374,7 @@ def match(
         max_distance=config.coarse_max_distance,
         min_pairs=config.coarse_min_pairs,
         allowed=allowed,
+        similarity=coarse_sim,
     )
     pi, qi, sc = fine_matching(
         img_feats_f,

@@ -28,7 +28,14 @@ from grip import geometry, io
 from grip.errors import GripInputError
 from grip.metrics import MIN_CORRESPONDENCES
 from grip.pnp import pose_hypotheses, pose_inliers, solve_pnp
-from grip.runtime.matching import Correspondences, PriorWindow, Radii, coarse_correspondences, match
+from grip.runtime.matching import (
+    Correspondences,
+    PriorWindow,
+    Radii,
+    coarse_correspondences,
+    coarse_similarity,
+    match,
+)
 from grip.runtime.preprocess import Prepared, coarse_pixels, fine_pixels
 from grip.runtime.spec import Acceptance, InferenceSpec, PoseSettings
 
@@ -162,10 +169,16 @@ def match_and_solve(
     with ``pose.coarse_prior`` the coarse pose). The masks (patches / fine pixels with sensor depth) are the
     benchmark protocol's; the engine passes none. With matching.prior_radius_* the matches
     are searched only near ``T0``'s projections (stage 2's initial pose; :func:`prior_window`); without a T0
-    (stage 1) the matching's guided passes follow (:func:`guided_passes`)."""
+    (stage 1) the matching's guided passes follow (:func:`guided_passes`). The coarse similarity is
+    computed once and passed on as a fifth element of ``feats``: :func:`_match_solve` and the guided passes
+    take the four features with or without it."""
     masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
     window = None if T0 is None else prior_window(T0, prep, spec)
+    t = time.perf_counter()
+    feats = (*feats[:4], coarse_similarity(feats[0], feats[1]))  # once, for every matching below
+    sim_ms = 1000.0 * (time.perf_counter() - t)
     result = _match_solve(feats, prep, spec, window, prior, method=method, seed=seed, **masks)
+    result = dataclasses.replace(result, match_ms=result.match_ms + sim_ms)
     if T0 is None and spec.matching.guided:
         result = guided_search(result, feats, prep, spec, method=method, seed=seed, **masks)
     return result
@@ -184,12 +197,12 @@ def _match_solve(
     img_pixel_mask: np.ndarray | None,
 ) -> StageResult:
     """One matching (inside ``window`` when given) and its PnP (see :func:`match_and_solve`)."""
-    img_c, pcd_c, img_f, pcd_f = feats
+    img_c, pcd_c, img_f, pcd_f = feats[:4]
     t = time.perf_counter()
     m = match(
         img_c, pcd_c, img_f, pcd_f, prep.img_patch_index, prep.pcd_patch_index, prep.pcd_patch_mask,
         prep.pcd_node_mask, spec.matching, img_patch_mask=img_patch_mask, img_pixel_mask=img_pixel_mask,
-        prior=window,
+        prior=window, coarse_sim=feats[4] if len(feats) > 4 else None,
     )  # fmt: skip
     pixels = fine_pixels(spec, prep.image_hw)[m.pixel_index]
     points = prep.pyramid.points[0][m.point_index].astype(np.float64)

@@ -1,0 +1,124 @@
+"""The plain forms of grip.runtime.matching's coarse and fine matching: np.partition for every top-k, an
+einsum for the fine similarities, float64 windows. The fast forms in grip.runtime.matching must select the
+same matches (tests/test_matching_parity.py, seeded random inputs); benchmarks/matching_speed.py times the
+two.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from grip.runtime.matching import within
+
+
+def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
+    """Mask of entries in both their row's and their column's top-k. sim (..., A, B) -> bool same shape.
+    Entries equal to -inf never count."""
+    a, b = sim.shape[-2], sim.shape[-1]
+    kr, kc = min(k, b), min(k, a)
+    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
+    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
+    return (sim >= row_thr) & (sim >= col_thr) & np.isfinite(sim)
+
+
+def _topk_either(sim: np.ndarray, k: int) -> np.ndarray:
+    """Mask of entries in their row's or their column's top-k (finite entries only). sim (A, B)."""
+    a, b = sim.shape
+    kr, kc = min(k, b), min(k, a)
+    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
+    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
+    return ((sim >= row_thr) | (sim >= col_thr)) & np.isfinite(sim)
+
+
+def coarse_matching_reference(
+    img_feats_c: np.ndarray,
+    pcd_feats_c: np.ndarray,
+    img_mask: np.ndarray | None = None,
+    pcd_mask: np.ndarray | None = None,
+    *,
+    k: int = 3,
+    max_distance: float = 0.75,
+    min_pairs: int = 96,
+    allowed: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference of grip.runtime.matching.coarse_matching (same contract). Mutual top-k patch/node pairs.
+    Pairs are kept if their feature distance
+    sqrt(2 - 2 cos) <= ``max_distance``; when fewer pass, the ``min_pairs`` best mutual pairs are kept,
+    and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
+    ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all).
+    Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
+    sim = np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T  # (M, N_c)
+    if allowed is not None:
+        sim[~np.asarray(allowed, bool)] = -np.inf
+    if img_mask is not None:
+        sim[~np.asarray(img_mask, bool)] = -np.inf
+    if pcd_mask is not None:
+        sim[:, ~np.asarray(pcd_mask, bool)] = -np.inf
+    if sim.size == 0 or not np.isfinite(sim).any():
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0, np.float32)
+    mutual = _mutual_topk(sim, k)
+    img_idx, pcd_idx = np.nonzero(mutual)
+    scores = sim[img_idx, pcd_idx]
+    order = np.argsort(-scores, kind="stable")
+    img_idx, pcd_idx, scores = img_idx[order], pcd_idx[order], scores[order]
+    dist = np.sqrt(np.maximum(2.0 - 2.0 * scores, 0.0))
+    keep = dist <= max_distance
+    if keep.sum() < min_pairs:
+        keep = np.arange(len(scores)) < min_pairs
+    img_idx, pcd_idx, scores = img_idx[keep], pcd_idx[keep], scores[keep]
+    if len(scores) < min_pairs:  # too few mutual pairs: add the best one-sided top-k pairs
+        one_sided = _topk_either(sim, k) & ~mutual
+        ei, ep = np.nonzero(one_sided)
+        es = sim[ei, ep]
+        take = np.argsort(-es, kind="stable")[: min_pairs - len(scores)]
+        img_idx = np.concatenate([img_idx, ei[take]])
+        pcd_idx = np.concatenate([pcd_idx, ep[take]])
+        scores = np.concatenate([scores, es[take]])
+    return img_idx.astype(np.int64), pcd_idx.astype(np.int64), scores.astype(np.float32)
+
+
+def fine_matching_reference(
+    img_feats_f: np.ndarray,
+    pcd_feats_f: np.ndarray,
+    img_patch_index: np.ndarray,
+    pcd_patch_index: np.ndarray,
+    pcd_patch_mask: np.ndarray,
+    coarse_img: np.ndarray,
+    coarse_pcd: np.ndarray,
+    *,
+    img_pixel_mask: np.ndarray | None = None,
+    k: int = 1,
+    min_similarity: float = 0.75,
+    window: tuple[np.ndarray, np.ndarray, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference of grip.runtime.matching.fine_matching (same contract). Mutual top-k between the fine
+    pixels of each matched patch and the points of its node.
+    img_feats_f (H_f*W_f, C), pcd_feats_f (N_f, C), img_patch_index (M, r*r), pcd_patch_index /
+    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,); ``window`` (pixel_uv (H_f*W_f, 2), point_uv
+    (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
+    indices and cosine scores (K,), unsorted."""
+    if len(coarse_img) == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0, np.float32)
+    pix = img_patch_index[coarse_img]  # (P, R)
+    pts = pcd_patch_index[coarse_pcd]  # (P, S)
+    pts_mask = pcd_patch_mask[coarse_pcd]  # (P, S)
+    img_f = np.asarray(img_feats_f, np.float32)[pix]  # (P, R, C)
+    pcd_pad = np.concatenate(
+        [np.asarray(pcd_feats_f, np.float32), np.zeros((1, pcd_feats_f.shape[1]), np.float32)]
+    )
+    pcd_f = pcd_pad[np.minimum(pts, len(pcd_feats_f))]  # (P, S, C)
+    sim = np.einsum("prc,psc->prs", img_f, pcd_f)
+    sim[~np.broadcast_to(pts_mask[:, None, :], sim.shape)] = -np.inf
+    if img_pixel_mask is not None:
+        pm = np.asarray(img_pixel_mask, bool)[pix]  # (P, R)
+        sim[~np.broadcast_to(pm[:, :, None], sim.shape)] = -np.inf
+    if window is not None:
+        pixel_uv, point_uv, radius = window
+        point_pad = np.concatenate([np.asarray(point_uv, np.float64), np.full((1, 2), np.nan)])
+        sim[~within(np.asarray(pixel_uv, np.float64)[pix], point_pad[np.minimum(pts, len(point_uv))],
+                    radius)] = -np.inf  # fmt: skip
+    mutual = _mutual_topk(sim, k) & (sim > min_similarity)
+    p, r, s = np.nonzero(mutual)
+    return pix[p, r].astype(np.int64), pts[p, s].astype(np.int64), sim[p, r, s].astype(np.float32)

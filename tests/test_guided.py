@@ -257,6 +257,32 @@ def test_screened_search_runs_the_rest_from_the_best_start_only(toy, monkeypatch
     assert [len(c[1]) for c in calls] == [2, 2] and full.support == from_true.support
 
 
+def test_a_pass_repeating_a_fixed_point_is_skipped_with_the_same_result(toy, monkeypatch):
+    registrar, prep, feats, _ = toy
+    spec = _with_guided(registrar.spec, ())
+    first = pipeline.match_and_solve(feats, prep, spec)
+    radii = (48.0, 12.0)
+    # one pass at a time never skips: the chain of six single passes, and which of them kept the pose
+    chain, kept, current = [], [], first
+    for _ in range(6):
+        nxt = pipeline.guided_passes(current, feats, prep, spec, passes=(radii,), unguided=first)
+        kept.append(np.array_equal(nxt.T_camera_from_cloud, current.T_camera_from_cloud))
+        chain.append(nxt)
+        current = nxt
+    assert any(kept[:-1]), "the toy pair should reach a fixed point within six passes"
+    calls = []
+    solve = pipeline._match_solve
+    monkeypatch.setattr(pipeline, "_match_solve", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    res = pipeline.guided_passes(first, feats, prep, spec, passes=(radii,) * 6, unguided=first)
+    np.testing.assert_array_equal(res.T_camera_from_cloud, chain[-1].T_camera_from_cloud)
+    np.testing.assert_array_equal(res.pixels, chain[-1].pixels)
+    assert res.support == chain[-1].support and res.num_inliers == chain[-1].num_inliers
+    assert len(calls) == kept.index(True) + 1  # the passes after the first that kept the pose did not run
+    calls.clear()  # another window after a fixed point runs
+    pipeline.guided_passes(first, feats, prep, spec, passes=(radii,) * 6 + ((64.0, 32.0),), unguided=first)
+    assert len(calls) == kept.index(True) + 2
+
+
 def test_guided_screen_is_checked_and_written_only_when_set():
     for bad in (-1, 1.5, True, "1"):
         with pytest.raises(GripInputError, match="guided_screen"):

@@ -238,7 +238,8 @@ def guided_passes(
     inliers on the new matches (:func:`keep_initial_pose`; a pass whose PnP fails keeps T). The result carries
     ``support``: its pose's (inliers, correspondences) on the ``unguided`` matches (default ``result``'s), for
     the acceptance rule; the times add up over the passes. Running passes[:d] and then passes[d:] from that
-    result (with the same ``unguided``) is running them all."""
+    result (with the same ``unguided``) is running them all. A pass that left the pose as it found it would
+    give the same again with the same radii (the PnP is seeded): the passes that repeat it are skipped."""
     passes = spec.matching.guided if passes is None else passes
     unguided = result if unguided is None else unguided
     if result.T_camera_from_cloud is None or not passes:
@@ -246,12 +247,16 @@ def guided_passes(
     threshold = pose_threshold(spec.pose, prep.image_hw[1])
     masks = {"img_patch_mask": img_patch_mask, "img_pixel_mask": img_pixel_mask}
     current, match_ms, pose_ms = result, result.match_ms, result.pose_ms
+    fixed = None  # the radii of the last pass when it left the pose as it found it
     for radii in passes:
+        if radii == fixed:  # the same window from the same pose: the same matches, PnP and pose again
+            continue
         T = current.T_camera_from_cloud
         window = prior_window(T, prep, spec, radii)
         step = _match_solve(feats, prep, spec, window, T, method=method, seed=seed, **masks)
         match_ms, pose_ms = match_ms + step.match_ms, pose_ms + step.pose_ms
         current = keep_initial_pose(step, T, prep.K, threshold)
+        fixed = radii if np.array_equal(current.T_camera_from_cloud, T) else None
     T = current.T_camera_from_cloud
     n = int(pose_inliers(T, unguided.points, unguided.pixels, prep.K, threshold).sum())
     support = (n, unguided.num_correspondences)

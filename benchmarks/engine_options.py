@@ -12,7 +12,8 @@ On one benchmark pair (default: SUN3D pair 0, 640x480, 154k points), interleavin
   session (an int8 graph must keep its accuracy: paired IR through ``grip eval --bundle`` before it ships);
 - the preprocessing (``grip.runtime.preprocess.prepare``) with the KD-tree queries on 1 thread and on all
   cores (``workers=-1``; the same pyramid);
-- one whole registration (``Registrar.register``) per bundle at 1 and 2 threads (onnxruntime and KD-trees).
+- one whole registration (``Registrar.register``) per bundle at 1 and 2 threads (onnxruntime and KD-trees),
+  and at 2 threads with onnxruntime's pool threads spin-waiting (its default; the engine turns it off).
 
 Prints the median ms of each and its ratio to the first row of its group. ``--profile`` adds onnxruntime's
 per-operator time of each bundle's stage-1 graph (one thread), the top operator types and nodes.
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import tempfile
 from collections.abc import Callable
@@ -33,7 +35,7 @@ import onnxruntime as ort
 
 from export.bench_splat import interleaved_medians
 from grip.data.benchmark import load_pairs
-from grip.runtime import preprocess
+from grip.runtime import engine, preprocess
 from grip.runtime.engine import Registrar, session_options
 
 
@@ -49,6 +51,17 @@ def session(path: Path, threads: int, level: str = "all", profile: str | None = 
         opts.enable_profiling = True
         opts.profile_file_prefix = profile
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def spin_waiting_registrar(bundle: str | Path, threads: int) -> Registrar:
+    """A Registrar whose onnxruntime pool threads spin-wait after each run (onnxruntime's default, the
+    engine's until session 28; grip.runtime.engine.session_options turns it off)."""
+    real = engine.session_options
+    engine.session_options = functools.partial(real, spin_wait=True)
+    try:
+        return Registrar(bundle, intra_op_threads=threads)
+    finally:
+        engine.session_options = real
 
 
 def profile_ops(
@@ -88,6 +101,7 @@ def main() -> int:
     pair = load_pairs(Path(bench), "test")[int(index or 0)]
     rgb, cloud = pair.read_image(), pair.read_cloud()
     regs = {name: {t: Registrar(d, intra_op_threads=t) for t in (1, 2)} for name, d in bundles.items()}
+    spinning = {name: spin_waiting_registrar(d, 2) for name, d in bundles.items()}
     first = regs[next(iter(regs))][1]
     prep = preprocess.prepare(rgb, cloud, pair.K, first.spec)
     feeds = preprocess.network_feeds(prep.image, prep.pyramid)
@@ -125,6 +139,9 @@ def main() -> int:
         whole = interleaved_medians({
             f"{name} {t} thread{'s' if t > 1 else ''}": (lambda r=r: r.register(rgb, cloud, pair.K))
             for name, by_t in regs.items() for t, r in by_t.items()
+        } | {
+            f"{name} 2 threads, spin-waiting (until session 28)": (lambda r=r: r.register(rgb, cloud, pair.K))
+            for name, r in spinning.items()
         }, args.runs, 2)  # fmt: skip
         result["groups"]["registration"] = {k: {"ms": v} for k, v in whole.items()}
         if args.profile:

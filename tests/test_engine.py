@@ -590,3 +590,12 @@ def test_select_bundle_reuses_a_cached_evaluation_only_while_bundle_and_argument
     (copy / "manifest.json").write_text(json.dumps({**manifest, "note": "changed"}))
     assert cached_evaluate("a", copy, moved, tmp_path / "0.json", tmp_path / "cache", fake)["mean"]["RR"] == 3
     assert cached_evaluate("a", copy, moved, tmp_path / "0.json", None, fake)["mean"]["RR"] == 4
+
+
+def test_session_options_do_not_spin_wait_unless_asked():
+    from grip.runtime.engine import session_options
+
+    key = "session.intra_op.allow_spinning"
+    assert session_options(2).get_session_config_entry(key) == "0"
+    assert session_options(None, spin_wait=True).get_session_config_entry(key) == "1"
+    assert session_options(2).intra_op_num_threads == 2 and session_options(1).inter_op_num_threads == 1

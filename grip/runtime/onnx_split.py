@@ -183,6 +183,8 @@ class SplitSession:
     def _make_sessions(self, model: onnx.ModelProto, threads: int | None, providers: list[str]) -> None:
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
+        # NumPy runs between the parts: no spin-waiting (grip.runtime.engine.session_options)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads is not None:
             opts.intra_op_num_threads = int(threads)
         extractor = onnx.utils.Extractor(model)

@@ -51,7 +51,8 @@ def test_coarse_matching_equals_reference(seed, k):
 
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("k", [1, 2])
-def test_fine_matching_equals_reference(seed, k):
+@pytest.mark.parametrize("layout", ["random", "prefix"])
+def test_fine_matching_equals_reference(seed, k, layout):
     rng = np.random.default_rng(100 + seed)
     h_f, w_f, ratio, c, n_c, s = 16, 24, 4, 16, 20, 12
     img_f = _unit(rng.normal(size=(h_f * w_f, c)))
@@ -61,6 +62,8 @@ def test_fine_matching_equals_reference(seed, k):
     # a point is in a patch once (grip.runtime.matching.point_patches)
     pcd_idx = np.stack([rng.choice(n_f, s, replace=False) for _ in range(n_c)])
     pcd_mask = rng.random((n_c, s)) < 0.7
+    if layout == "prefix":  # as point_patches: each node's members first, few of its slots used
+        pcd_mask = np.arange(s) < rng.integers(0, s // 2, n_c)[:, None]
     pcd_idx[~pcd_mask] = n_f  # the padding value
     coarse_img = rng.integers(0, len(img_idx), 15)
     coarse_pcd = rng.integers(0, n_c, 15)

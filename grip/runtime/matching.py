@@ -249,12 +249,11 @@ def coarse_matching(
     ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all). ``similarity``: their
     :func:`coarse_similarity`, when already computed (it is read, not changed).
     Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
-    if similarity is None:
-        sim = coarse_similarity(img_feats_c, pcd_feats_c)  # (M, N_c)
-    else:
+    sim = coarse_similarity(img_feats_c, pcd_feats_c) if similarity is None else similarity  # (M, N_c)
+    if allowed is not None:  # a new array: the one given is read, not written
+        sim = np.where(np.asarray(allowed, bool), np.asarray(sim, np.float32), np.float32(-np.inf))
+    elif similarity is not None:
         sim = np.array(similarity, np.float32)  # a copy: the masks below write into it
-    if allowed is not None:
-        sim[~np.asarray(allowed, bool)] = -np.inf
     if img_mask is not None:
         sim[~np.asarray(img_mask, bool)] = -np.inf
     if pcd_mask is not None:
@@ -308,12 +307,21 @@ def fine_matching(
     if len(coarse_img) == 0 or len(pcd) == 0:
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0, np.float32)
+    pts_mask = np.asarray(pcd_patch_mask, bool)[coarse_pcd]  # (P, S)
+    used = np.flatnonzero(pts_mask.any(axis=0))
+    if used.size == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, np.zeros(0, np.float32)
+    # the columns after the last member of any matched node are padding in every row (a node holds ~12-18
+    # points of its 128 slots): left out, they change no maximum and no match
+    width = int(used[-1]) + 1
+    pts_mask = pts_mask[:, :width]
     pix = img_patch_index[coarse_img]  # (P, R)
-    pts = pcd_patch_index[coarse_pcd]  # (P, S), padded with N_f
+    pts = pcd_patch_index[coarse_pcd][:, :width]  # (P, S'), padded with N_f
     pts_in = np.minimum(pts, len(pcd) - 1)  # the padding reads a real point and is masked below
     img_f = np.asarray(img_feats_f, np.float32)[pix]  # (P, R, C)
-    sim = np.matmul(img_f, pcd[pts_in].transpose(0, 2, 1))  # (P, R, S): BLAS, not einsum's loop
-    ok = np.asarray(pcd_patch_mask, bool)[coarse_pcd][:, None, :]  # (P, 1, S)
+    sim = np.matmul(img_f, pcd[pts_in].transpose(0, 2, 1))  # (P, R, S'): BLAS, not einsum's loop
+    ok = pts_mask[:, None, :]  # (P, 1, S')
     if img_pixel_mask is not None:
         ok = ok & np.asarray(img_pixel_mask, bool)[pix][:, :, None]
     if window is not None:

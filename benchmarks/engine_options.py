@@ -2,7 +2,7 @@
 ratios share the machine's load.
 
     python benchmarks/engine_options.py [--bundle NAME=DIR ...] [--pair data/sun3d-bench:0] [--runs 15]
-        [--profile] [--json OUT]
+        [--search NAME=STARTS:SCREEN ...] [--profile] [--json OUT]
 
 On one benchmark pair (default: SUN3D pair 0, 640x480, 154k points), interleaving the variants run by run:
 
@@ -13,7 +13,9 @@ On one benchmark pair (default: SUN3D pair 0, 640x480, 154k points), interleavin
 - the preprocessing (``grip.runtime.preprocess.prepare``) with the KD-tree queries on 1 thread and on all
   cores (``workers=-1``; the same pyramid);
 - one whole registration (``Registrar.register``) per bundle at 1 and 2 threads (onnxruntime and KD-trees),
-  and at 2 threads with onnxruntime's pool threads spin-waiting (its default; the engine turns it off).
+  and at 2 threads with onnxruntime's pool threads spin-waiting (its default; the engine turns it off); each
+  ``--search`` adds the first bundle with its guided starts / screen depth replaced (``GRIP_GUIDED_STARTS`` /
+  ``GRIP_GUIDED_SCREEN``).
 
 Prints the median ms of each and its ratio to the first row of its group. ``--profile`` adds onnxruntime's
 per-operator time of each bundle's stage-1 graph (one thread), the top operator types and nodes.
@@ -91,6 +93,9 @@ def main() -> int:
                     help="bundle(s) to time (default: shipped=weights/default.bundle)")  # fmt: skip
     ap.add_argument("--pair", default="data/sun3d-bench:0", metavar="BENCH[:I]")
     ap.add_argument("--runs", type=int, default=15)
+    ap.add_argument("--search", action="append", default=[], metavar="NAME=STARTS:SCREEN",
+                    help="registration rows of the first bundle with matching.guided_starts / guided_screen "
+                    "replaced, e.g. one=1:0, screen1=3:1")  # fmt: skip
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -102,6 +107,16 @@ def main() -> int:
     rgb, cloud = pair.read_image(), pair.read_cloud()
     regs = {name: {t: Registrar(d, intra_op_threads=t) for t in (1, 2)} for name, d in bundles.items()}
     spinning = {name: spin_waiting_registrar(d, 2) for name, d in bundles.items()}
+    for item in args.search:
+        name, _, value = item.partition("=")
+        starts, _, screen = value.partition(":")
+        try:
+            settings = {"guided_starts": int(starts), "guided_screen": int(screen or 0)}
+        except ValueError:
+            ap.error(f"--search {item!r}: expected NAME=STARTS:SCREEN, e.g. one=1:0")
+        regs[name] = {t: Registrar(next(iter(bundles.values())), intra_op_threads=t) for t in (1, 2)}
+        for r in regs[name].values():
+            r.replace_matching_settings(**settings)
     first = regs[next(iter(regs))][1]
     prep = preprocess.prepare(rgb, cloud, pair.K, first.spec)
     feeds = preprocess.network_feeds(prep.image, prep.pyramid)

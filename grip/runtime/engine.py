@@ -54,9 +54,9 @@ SOLVERS = {
 
 def session_options(intra_op_threads: int | None, *, spin_wait: bool = False) -> ort.SessionOptions:
     """The engine's onnxruntime options: ``intra_op_threads`` (None: onnxruntime's default, all cores), one
-    inter-op thread, and no spin-waiting: onnxruntime's pool threads otherwise spin after each run and take
-    the cores from the NumPy matching that follows (``python benchmarks/engine_options.py``, the registration
-    rows; docs/engine.md; ``spin_wait`` gives onnxruntime's default back)."""
+    inter-op thread, and no spin-waiting: onnxruntime's pool threads otherwise spin after each run, on the
+    cores the NumPy matching that follows needs (measured level on 2 cores, docs/engine.md; ``spin_wait``
+    gives onnxruntime's default back)."""
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     opts.inter_op_num_threads = 1

@@ -141,9 +141,7 @@ def within_fast(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     finite_a = np.abs(a[np.isfinite(a)])
     scale = (float(finite_a.max()) if finite_a.size else 0.0) + float(radius)
-    b = np.where(
-        (np.abs(b) <= scale).all(axis=-1, keepdims=True), b, np.nan
-    )  # too far (or NaN): never within
+    b = np.where((np.abs(b) <= scale).all(axis=-1, keepdims=True), b, np.nan)  # too far or NaN: never within
     d2 = within_sq(a.astype(np.float32), b.astype(np.float32))
     r2 = float(radius) * float(radius)
     out = d2 <= r2
@@ -226,6 +224,12 @@ def _kth_largest(sim: np.ndarray, k: int, axis: int) -> np.ndarray:
     return -np.take(np.partition(-sim, k - 1, axis=axis), [k - 1], axis=axis)
 
 
+def _no_matches() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Empty (int64, int64, float32) index / index / score arrays."""
+    e = np.zeros(0, np.int64)
+    return e, e, np.zeros(0, np.float32)
+
+
 def coarse_similarity(img_feats_c: np.ndarray, pcd_feats_c: np.ndarray) -> np.ndarray:
     """Cosine similarity of every patch / node pair: (M, C) x (N_c, C) -> (M, N_c) float32."""
     return np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T
@@ -259,8 +263,7 @@ def coarse_matching(
     if pcd_mask is not None:
         sim[:, ~np.asarray(pcd_mask, bool)] = -np.inf
     if sim.size == 0 or not np.isfinite(sim).any():
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0, np.float32)
+        return _no_matches()
     in_row, in_col = sim >= _kth_largest(sim, k, -1), sim >= _kth_largest(sim, k, -2)
     finite = np.isfinite(sim)
     mutual = in_row & in_col & finite
@@ -304,14 +307,10 @@ def fine_matching(
     (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
     indices and cosine scores (K,), unsorted."""
     pcd = np.asarray(pcd_feats_f, np.float32)
-    if len(coarse_img) == 0 or len(pcd) == 0:
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0, np.float32)
     pts_mask = np.asarray(pcd_patch_mask, bool)[coarse_pcd]  # (P, S)
     used = np.flatnonzero(pts_mask.any(axis=0))
-    if used.size == 0:
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0, np.float32)
+    if len(coarse_img) == 0 or len(pcd) == 0 or used.size == 0:
+        return _no_matches()
     # the columns after the last member of any matched node are padding in every row (a node holds ~12-18
     # points of its 128 slots): left out, they change no maximum and no match
     width = int(used[-1]) + 1
@@ -326,7 +325,7 @@ def fine_matching(
         ok = ok & np.asarray(img_pixel_mask, bool)[pix][:, :, None]
     if window is not None:
         pixel_uv, point_uv, radius = window
-        point_at = np.asarray(point_uv, np.float64)[pts_in]  # (P, S, 2)
+        point_at = np.asarray(point_uv, np.float64)[pts_in]  # (P, S', 2)
         point_at[pts >= len(point_uv)] = np.nan
         ok = ok & within_fast(np.asarray(pixel_uv, np.float64)[pix], point_at, radius)
     sim[~np.broadcast_to(ok, sim.shape)] = -np.inf

@@ -41,9 +41,9 @@ def coarse_matching_reference(
     min_pairs: int = 96,
     allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference of grip.runtime.matching.coarse_matching (same contract). Mutual top-k patch/node pairs.
-    Pairs are kept if their feature distance
-    sqrt(2 - 2 cos) <= ``max_distance``; when fewer pass, the ``min_pairs`` best mutual pairs are kept,
+    """Reference of grip.runtime.matching.coarse_matching (same contract, no ``similarity``). Mutual top-k
+    patch/node pairs. Pairs are kept if their feature distance sqrt(2 - 2 cos) <= ``max_distance``; when fewer
+    pass, the ``min_pairs`` best mutual pairs are kept,
     and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
     ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all).
     Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""

@@ -425,3 +425,19 @@ def test_dark_holes_option_only_removes_depth_on_dark_surfaces(tmp_path: Path):
     assert lost.any() and (fr.albedo[lost] < sensor.DARK_ALBEDO).all()
     with pytest.raises(GripInputError, match="--dark-holes"):
         generate(tmp_path / "bad", dark_holes=1.5, **args)
+
+
+def test_an_out_folder_that_cannot_be_made_is_a_clear_cli_error(tmp_path: Path, capsys):
+    from grip.cli import main
+
+    link = tmp_path / "data"
+    link.symlink_to(tmp_path / "gone")  # a dangling link, as a checkout's data/ link on a new machine
+    rc = main(["data", "synth", "--out", str(link / "raw"), "--scenes", "1", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    gone = tmp_path / "gone"
+    assert f"grip data synth: error: {link}: File exists (a link to {gone}, which does not exist)" in err
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert main(["data", "synth", "--out", str(blocked / "raw"), "--scenes", "1", "--quiet"]) == 2
+    assert f"error: {blocked / 'raw'}: Not a directory" in capsys.readouterr().err

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from grip.errors import GripError
@@ -107,6 +108,15 @@ def _missing_package(words: tuple[str, ...], exc: ModuleNotFoundError) -> int:
     return 2
 
 
+def _os_error(exc: OSError) -> str:
+    """An OS error as one line naming its path(s), and where a dangling link points."""
+    paths = [str(p) for p in (exc.filename, exc.filename2) if p is not None]
+    text = f"{' -> '.join(paths)}: {exc.strerror or exc}" if paths else str(exc)
+    if isinstance(exc, FileExistsError) and paths and os.path.islink(paths[0]):
+        text += f" (a link to {os.readlink(paths[0])}, which does not exist)"
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -141,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
         return _missing_package(words, exc)
     except GripError as exc:
         print(f"grip {' '.join(words)}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file or folder the command could not read or make (named by the OS error)
+        print(f"grip {' '.join(words)}: error: {_os_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

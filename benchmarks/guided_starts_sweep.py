@@ -10,7 +10,8 @@ column registers a pair when any of the k starts' full runs does (what a perfect
 
 The checkpoint's guided passes are the ones run. Cheaper than benchmarks/matching_sweep.py with a
 guided_starts x guided_screen grid, which reruns the passes per setting, and it gives the same numbers
-(guided_passes run in parts is guided_passes, tests/test_guided.py). ``--json`` writes every row.
+(guided_passes run in parts is guided_passes, tests/test_guided.py). A second table ranks the starts after
+their last pass by other measures than the unguided support (RANKINGS). ``--json`` writes every row and run.
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from matching_sweep import add_pair_arguments, tuning_pairs  # noqa: E402
+
+# per start and pass: the unguided support guided_search ranks by, whether it registers, its IR, its own
+# guided inliers and matches, the fine similarity summed over those inliers, and over its unguided inliers
+RUN_KEYS = ("support", "registered", "ir", "inliers", "matches", "score_sum", "support_score")
 
 
 def pick(support: np.ndarray, d: int) -> int:
@@ -47,6 +52,35 @@ def score(runs: list[dict], k: int, d: int) -> tuple[float, float, float]:
         rows.append((bool(reg[j, -1]), float(inl[j, -1]), bool(reg[:, -1].any())))
     rr, ir, oracle = (100 * float(np.mean(col)) for col in zip(*rows))
     return rr, ir, oracle
+
+
+# what else a start could be ranked by after its last pass (run arrays (k,) -> score; the highest is kept)
+RANKINGS = {
+    "unguided support (guided_search's)": lambda r: r["support"],
+    "own guided inliers": lambda r: r["inliers"],
+    "own guided inlier ratio": lambda r: r["inliers"] / np.maximum(r["matches"], 1),
+    "fine similarity summed over own inliers": lambda r: r["score_sum"],
+    "mean fine similarity of own inliers": lambda r: r["score_sum"] / np.maximum(r["inliers"], 1),
+    "fine similarity summed over unguided inliers": lambda r: r["support_score"],
+}
+
+
+def ranking_table(runs: list[dict], k: int) -> list[tuple[str, float, float]]:
+    """(ranking, RR %, IR %) over the pairs when the start kept among the first k after every pass is the
+    one each RANKINGS entry scores highest (the first on ties)."""
+    rows = []
+    for name, rank in RANKINGS.items():
+        got = []
+        for run in runs:
+            if not run["support"]:
+                got.append((False, 0.0))
+                continue
+            last = {key: np.asarray(run[key], float)[:k, -1] for key in RUN_KEYS}
+            j = int(np.argmax(rank(last)))
+            got.append((bool(last["registered"][j]), float(last["ir"][j])))
+        registered, ir = zip(*got)
+        rows.append((name, 100 * float(np.mean(registered)), 100 * float(np.mean(ir))))
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     if not passes:
         raise SystemExit(f"{args.checkpoint}: its matching has no guided passes to start")
     unguided_cfg = replace_matching(cfg, guided=())
+    from grip.pnp import pose_inliers
+
     ds = PairDataset(args.bench, args.split, cfg, train=False)
     index = tuning_pairs(len(ds), args)
     runs = []
@@ -86,11 +122,12 @@ def main(argv: list[str] | None = None) -> int:
         feats = features_numpy(net, s)
         masks = {"img_patch_mask": s.img_patch_mask, "img_pixel_mask": s.depth_f.reshape(-1) > 0}
         first = match_and_solve(feats, s, unguided_cfg)
+        threshold = pipeline.pose_threshold(spec.pose, s.image_hw[1])
         poses, _ = pipeline.stage1_hypotheses(first, s, spec, args.starts, None)
-        run = {"pair": int(i), "support": [], "registered": [], "ir": []}
+        run = {"pair": int(i), **{key: [] for key in RUN_KEYS}}
         for T in poses:
             current = dataclasses.replace(first, T_camera_from_cloud=T)
-            for key in ("support", "registered", "ir"):
+            for key in RUN_KEYS:
                 run[key].append([])
             for radii in passes:  # one pass at a time: the same as all at once (tests/test_guided.py)
                 current = pipeline.guided_passes(
@@ -100,6 +137,13 @@ def main(argv: list[str] | None = None) -> int:
                 run["support"][-1].append(current.support[0])
                 run["registered"][-1].append(result.registered())
                 run["ir"][-1].append(result.inlier_ratio)
+                run["inliers"][-1].append(current.num_inliers)  # on the run's own guided matches
+                run["matches"][-1].append(current.num_correspondences)
+                own = current.scores[current.inliers] if current.inliers is not None else current.scores[:0]
+                run["score_sum"][-1].append(float(own.sum()))  # fine similarity of its own inliers
+                T_now = current.T_camera_from_cloud
+                on_unguided = pose_inliers(T_now, first.points, first.pixels, s.K, threshold)
+                run["support_score"][-1].append(float(first.scores[on_unguided].sum()))
         runs.append(run)
     rows = [
         dict(zip(("starts", "screen", "RR", "IR", "oracle_RR"), (k, d, *score(runs, k, d))))
@@ -119,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         mine = [r for r in rows if r["starts"] == k]
         cells = " | ".join(f"{r['IR']:.2f} / {r['RR']:.0f}" for r in mine)
         print(f"| {k} | {cells} | {mine[0]['oracle_RR']:.0f} |")
+    print(f"\n| the start kept of {args.starts}, every pass, ranked by | RR % | IR % |\n|---|---:|---:|")
+    for name, rr, ir in ranking_table(runs, args.starts):
+        print(f"| {name} | {rr:.1f} | {ir:.2f} |")
     if args.json:
         out = {"checkpoint": str(args.checkpoint), "split": args.split, "shard": args.shard, "rows": rows,
                "runs": runs}  # fmt: skip

@@ -111,3 +111,20 @@ def test_within_fast_equals_within_on_the_boundary(seed):
         within(a.astype(np.float32), b.astype(np.float32), radius).tolist() != want.tolist()
     )  # float32 alone fails
     np.testing.assert_array_equal(within_fast(a, b, radius), want)
+
+
+def test_matching_speed_swaps_the_reference_in_and_back():
+    from conftest import load_benchmark_script
+
+    from grip.runtime import matching, matching_reference
+
+    bench = load_benchmark_script("matching_speed")
+    fast = matching.coarse_matching, matching.fine_matching
+    rng = np.random.default_rng(7)
+    img, pcd = _unit(rng.normal(size=(30, 8))), _unit(rng.normal(size=(40, 8)))
+    with bench.reference_matching():
+        assert matching.fine_matching is matching_reference.fine_matching_reference
+        inside = matching.coarse_matching(img, pcd, k=1, min_pairs=5, similarity=coarse_similarity(img, pcd))
+    assert (matching.coarse_matching, matching.fine_matching) == fast
+    for a, b in zip(inside, coarse_matching(img, pcd, k=1, min_pairs=5)):
+        np.testing.assert_array_equal(a, b)

@@ -24,7 +24,7 @@ and runs the rest of the passes from it alone (0: every start runs every pass).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -224,7 +224,7 @@ def _kth_largest(sim: np.ndarray, k: int, axis: int) -> np.ndarray:
     return -np.take(np.partition(-sim, k - 1, axis=axis), [k - 1], axis=axis)
 
 
-def _no_matches() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def no_matches() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Empty (int64, int64, float32) index / index / score arrays."""
     e = np.zeros(0, np.int64)
     return e, e, np.zeros(0, np.float32)
@@ -263,10 +263,25 @@ def coarse_matching(
     if pcd_mask is not None:
         sim[:, ~np.asarray(pcd_mask, bool)] = -np.inf
     if sim.size == 0 or not np.isfinite(sim).any():
-        return _no_matches()
+        return no_matches()
     in_row, in_col = sim >= _kth_largest(sim, k, -1), sim >= _kth_largest(sim, k, -2)
     finite = np.isfinite(sim)
     mutual = in_row & in_col & finite
+    one_sided = lambda: (in_row ^ in_col) & finite  # noqa: E731 - in one top-k but not both, made if asked
+    return select_coarse_pairs(sim, mutual, one_sided, max_distance, min_pairs)
+
+
+def select_coarse_pairs(
+    sim: np.ndarray,
+    mutual: np.ndarray,
+    one_sided: Callable[[], np.ndarray],
+    max_distance: float,
+    min_pairs: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`coarse_matching`'s choice from the masked similarity ``sim`` (M, N_c) and its ``mutual`` top-k
+    mask (M, N_c) bool: the mutual pairs by cosine, best first, those within ``max_distance`` (at least the
+    ``min_pairs`` best), then, while fewer than ``min_pairs``, the best of ``one_sided()`` (the pairs in one
+    top-k only; asked for only then)."""
     img_idx, pcd_idx = np.nonzero(mutual)
     scores = sim[img_idx, pcd_idx]
     order = np.argsort(-scores, kind="stable")
@@ -277,8 +292,7 @@ def coarse_matching(
         keep = np.arange(len(scores)) < min_pairs
     img_idx, pcd_idx, scores = img_idx[keep], pcd_idx[keep], scores[keep]
     if len(scores) < min_pairs:  # too few mutual pairs: add the best one-sided top-k pairs
-        one_sided = (in_row ^ in_col) & finite  # in one top-k but not both
-        ei, ep = np.nonzero(one_sided)
+        ei, ep = np.nonzero(one_sided())
         es = sim[ei, ep]
         take = np.argsort(-es, kind="stable")[: min_pairs - len(scores)]
         img_idx = np.concatenate([img_idx, ei[take]])
@@ -310,7 +324,7 @@ def fine_matching(
     pts_mask = np.asarray(pcd_patch_mask, bool)[coarse_pcd]  # (P, S)
     used = np.flatnonzero(pts_mask.any(axis=0))
     if len(coarse_img) == 0 or len(pcd) == 0 or used.size == 0:
-        return _no_matches()
+        return no_matches()
     # the columns after the last member of any matched node are padding in every row (a node holds ~12-18
     # points of its 128 slots): left out, they change no maximum and no match
     width = int(used[-1]) + 1

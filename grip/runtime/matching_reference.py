@@ -1,14 +1,14 @@
 """The plain forms of grip.runtime.matching's coarse and fine matching: np.partition for every top-k, an
-einsum for the fine similarities, float64 windows. The fast forms in grip.runtime.matching must select the
-same matches (tests/test_matching_parity.py, seeded random inputs); benchmarks/matching_speed.py times the
-two.
+einsum for the fine similarities, float64 windows (the choice among the coarse candidates,
+grip.runtime.matching.select_coarse_pairs, is shared). The fast forms must select the same matches
+(tests/test_matching_parity.py, seeded random inputs); benchmarks/matching_speed.py times the two.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from grip.runtime.matching import within
+from grip.runtime.matching import no_matches, select_coarse_pairs, within
 
 
 def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
@@ -55,27 +55,9 @@ def coarse_matching_reference(
     if pcd_mask is not None:
         sim[:, ~np.asarray(pcd_mask, bool)] = -np.inf
     if sim.size == 0 or not np.isfinite(sim).any():
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0, np.float32)
+        return no_matches()
     mutual = _mutual_topk(sim, k)
-    img_idx, pcd_idx = np.nonzero(mutual)
-    scores = sim[img_idx, pcd_idx]
-    order = np.argsort(-scores, kind="stable")
-    img_idx, pcd_idx, scores = img_idx[order], pcd_idx[order], scores[order]
-    dist = np.sqrt(np.maximum(2.0 - 2.0 * scores, 0.0))
-    keep = dist <= max_distance
-    if keep.sum() < min_pairs:
-        keep = np.arange(len(scores)) < min_pairs
-    img_idx, pcd_idx, scores = img_idx[keep], pcd_idx[keep], scores[keep]
-    if len(scores) < min_pairs:  # too few mutual pairs: add the best one-sided top-k pairs
-        one_sided = _topk_either(sim, k) & ~mutual
-        ei, ep = np.nonzero(one_sided)
-        es = sim[ei, ep]
-        take = np.argsort(-es, kind="stable")[: min_pairs - len(scores)]
-        img_idx = np.concatenate([img_idx, ei[take]])
-        pcd_idx = np.concatenate([pcd_idx, ep[take]])
-        scores = np.concatenate([scores, es[take]])
-    return img_idx.astype(np.int64), pcd_idx.astype(np.int64), scores.astype(np.float32)
+    return select_coarse_pairs(sim, mutual, lambda: _topk_either(sim, k) & ~mutual, max_distance, min_pairs)
 
 
 def fine_matching_reference(
@@ -99,8 +81,7 @@ def fine_matching_reference(
     (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
     indices and cosine scores (K,), unsorted."""
     if len(coarse_img) == 0:
-        e = np.zeros(0, np.int64)
-        return e, e, np.zeros(0, np.float32)
+        return no_matches()
     pix = img_patch_index[coarse_img]  # (P, R)
     pts = pcd_patch_index[coarse_pcd]  # (P, S)
     pts_mask = pcd_patch_mask[coarse_pcd]  # (P, S)

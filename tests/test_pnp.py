@@ -434,6 +434,41 @@ def test_batched_p3p_degenerate_samples_have_no_solution():
     assert not ok.any()
 
 
+def test_batched_p3p_valid_solutions_are_rotations():
+    """Cloud points metres apart seen at a few coincident pixels (matches piled on one image patch, as an
+    under-trained matcher gives): the algebra passes its depth tests with an R far from a rotation; such
+    solutions are invalid."""
+    rng = np.random.default_rng(1)
+    X = rng.uniform([-3.5, 0, 1.5], [0.5, 1.6, 2.8], (200, 3))
+    uv = np.round(np.c_[rng.uniform(60, 90, 200), rng.uniform(460, 478, 200)] / 4) * 4 + 0.5
+    y = np.c_[uv, np.ones(200)] @ np.linalg.inv(K).T
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    idx = np.stack([rng.choice(200, 3, replace=False) for _ in range(5000)])
+    R, _, ok = p3p(y[idx], X[idx])
+    assert ok.sum() > 1000
+    E = np.abs(np.einsum("...ki,...kj->...ij", R, R) - np.eye(3)).max(axis=(-2, -1))
+    assert (E[ok] < 1e-6).all()
+
+
+def test_a_non_rigid_solver_pose_fails_with_reason(monkeypatch):
+    """Whatever a method returns, solve_pnp never reports success for (or hands out) a non-rigid pose."""
+    from grip.pnp import solve as solve_module
+    from grip.pnp.ransac import RansacOutput
+
+    p = problem(0)
+    n = len(p["points3d"])
+    sheared = np.eye(4)
+    sheared[0, 1] = 0.3
+
+    def fake(*args, **kwargs):
+        return RansacOutput(True, sheared, np.ones(n, bool), 1, 0.0, np.zeros(n), {"total": 0.0})
+
+    monkeypatch.setattr(solve_module, "score_ransac", fake)
+    res = solve(p, "score_ransac")
+    assert not res.success and "not a rigid transform" in res.reason
+    assert np.array_equal(res.T_camera_from_cloud, np.eye(4)) and res.num_inliers == 0
+
+
 def test_prosac_schedule_and_samples():
     pools = prosac_schedule(2048, 500, 1e5)
     assert pools[0] == 3 and (np.diff(pools) >= 0).all() and pools[-1] <= 2048

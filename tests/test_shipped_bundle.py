@@ -53,6 +53,29 @@ def test_register_without_bundle_uses_the_shipped_one(bench, capsys):
         assert out["timings_ms"]["splat"] is None and out["timings_ms"]["stage2"] is None
 
 
+def test_every_pose_of_the_smoke_registration_is_rigid():
+    """The container smoke test's request (docker/smoke_client.py: the SUN3D pair, seed 0) in process: the
+    response's poses, stage 1's included, are rotations with translations, whether it succeeds or not (the
+    shipped c19s3 once gave a stage-1 "pose" of a camera 5,000 km away: P3P on coincident pixels)."""
+    from grip import io
+    from grip.data.samples import sun3d_pair
+    from grip.geometry import is_rotation
+    from grip.runtime.engine import Registrar
+    from grip.runtime.response import registration_json
+
+    image, cloud, K, _ = sun3d_pair()
+    reg = Registrar(intra_op_threads=1).register(io.read_image(image), cloud, K, seed=0)
+    out = registration_json(reg, max_correspondences=200)
+    poses = [out["stage1"]["pose"]["T_camera_from_cloud"]]
+    if out["success"]:
+        poses.append(out["pose"]["T_camera_from_cloud"])
+    else:
+        assert out["pose"] is None and out["reason"]
+    for T in map(np.asarray, poses):
+        assert T.shape == (4, 4) and np.isfinite(T).all() and is_rotation(T[:3, :3], atol=1e-6)
+        assert np.array_equal(T[3], [0, 0, 0, 1]) and np.abs(T[:3, 3]).max() < 100
+
+
 def test_demo_registers_with_a_bundle(bench, capsys):
     from grip.cli import demo
 

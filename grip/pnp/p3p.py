@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 _ROOT_TOL = 1e-12
+_ORTHO_TOL = 1e-6  # exact solutions are orthonormal to ~1e-10
 
 Vec = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -135,8 +136,9 @@ def p3p(
     bearings (B,3,3): row i of problem b is the unit bearing of point i (camera frame);
     points (B,3,3): row i is the matching cloud point.
     Returns R (B,4,3,3), t (B,4,3) and valid (B,4) bool: up to four solutions per problem, each with
-    positive depths of its three points (p_cam = R x + t). Degenerate samples (collinear points,
-    coincident bearings) give no valid solution. Invalid slots hold arbitrary (possibly NaN) values.
+    positive depths of its three points (p_cam = R x + t) and R a rotation (to 1e-6). Degenerate samples
+    (collinear points, coincident bearings) give no valid solution. Invalid slots hold arbitrary (possibly
+    NaN) values.
     ``refine_steps`` Newton steps polish the depths (Lambda Twist's refinement); without them the
     poses are already exact to ~1e-10 in all but a few near-degenerate samples, which is plenty for
     RANSAC hypotheses that are refined later anyway.
@@ -227,4 +229,13 @@ def p3p(
         t = l1[..., None] * Y1 - V1 * c[0] - V2 * c[1] - V3 * c[2]
         ok &= (l1 > 0) & (l2 > 0) & (l3 > 0)
         ok &= np.isfinite(l1 + l2 + l3) & col(np.isfinite(nn) & (nn > 1e-12 * a12 * a13))
+        # near-coincident bearings with huge depths pass every test above yet give an R far from a
+        # rotation (a camera thousands of km away that sees every point at one pixel): keep rotations only
+        ok &= _orthonormality_error(R) < _ORTHO_TOL
     return R, t, ok
+
+
+def _orthonormality_error(R: np.ndarray) -> np.ndarray:
+    """max |R^T R - I| over the entries, per matrix: R (..., 3, 3) -> (...,); NaN where R is not finite."""
+    E = np.einsum("...ki,...kj->...ij", R, R) - np.eye(3)
+    return np.abs(E).max(axis=(-2, -1))

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from grip.errors import GripInputError
+from grip.geometry import is_rotation
 from grip.pnp.backends import poselib_available, poselib_options, solve_opencv, solve_poselib
 from grip.pnp.ransac import score_ransac
 from grip.pnp.refine import reprojection_sq
@@ -170,6 +171,9 @@ def _finish(
     """Inliers, success and RMSE under the final pose, the same way for every method (``e2``: the
     squared reprojection errors under T when the caller has them already)."""
     n = len(X)
+    if ok and not is_rotation(np.asarray(T)[:3, :3], atol=1e-6):
+        ok, reason = False, "the solver's pose is not a rigid transform (degenerate correspondences)"
+        T = np.eye(4)  # as _failed: a failed result still carries a rigid pose
     if ok:
         if e2 is None:
             e2 = reprojection_sq(T, X, uv, K)

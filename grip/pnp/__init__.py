@@ -26,7 +26,8 @@ inlier rule below to any pose.
 
 For every method, ``inliers`` are the correspondences whose reprojection error under the returned pose
 is below ``reprojection_error`` and that lie in front of the camera (depth > 0), and ``success``
-requires at least ``min_inliers`` (6) of them.
+requires at least ``min_inliers`` (6) of them and a rigid pose (rotation block orthonormal with det +1 to
+1e-6; the P3P solver already drops non-rotation solutions, which coincident pixels can produce).
 """
 
 from grip.pnp.backends import poselib_available

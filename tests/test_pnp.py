@@ -20,7 +20,7 @@ from grip.pnp.bench import (
     score_shift_for_auc,
     synthetic_correspondences,
 )
-from grip.pnp.p3p import p3p
+from grip.pnp.p3p import _orthonormality_error, p3p
 from grip.pnp.ransac import draw_samples, msac_costs, prosac_schedule
 from grip.pnp.refine import _Problem, lm_refine, se3_exp
 
@@ -448,6 +448,8 @@ def test_batched_p3p_valid_solutions_are_rotations():
     assert ok.sum() > 1000
     E = np.abs(np.einsum("...ki,...kj->...ij", R, R) - np.eye(3)).max(axis=(-2, -1))
     assert (E[ok] < 1e-6).all()
+    finite = np.isfinite(R).all(axis=(-2, -1))
+    assert np.allclose(_orthonormality_error(R)[finite], E[finite], rtol=1e-12, atol=1e-15)
 
 
 def test_a_non_rigid_solver_pose_fails_with_reason(monkeypatch):

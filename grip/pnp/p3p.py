@@ -236,6 +236,10 @@ def p3p(
 
 
 def _orthonormality_error(R: np.ndarray) -> np.ndarray:
-    """max |R^T R - I| over the entries, per matrix: R (..., 3, 3) -> (...,); NaN where R is not finite."""
-    E = np.einsum("...ki,...kj->...ij", R, R) - np.eye(3)
-    return np.abs(E).max(axis=(-2, -1))
+    """max |R^T R - I| over the entries, per matrix: R (..., 3, 3) -> (...,); NaN where R is not finite.
+    Column by column (half the time of a batched R^T R on the (B, 4) solutions of a batch)."""
+    a, b, c = R[..., 0], R[..., 1], R[..., 2]
+    e = np.abs((a * a).sum(-1) - 1.0)
+    for x, y, one in ((b, b, 1.0), (c, c, 1.0), (a, b, 0.0), (a, c, 0.0), (b, c, 0.0)):
+        e = np.maximum(e, np.abs((x * y).sum(-1) - one))
+    return e

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint format demo clean docker docker-test
+.PHONY: venv test test-fast ci lint format demo clean docker docker-test
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,6 +20,11 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
+
+# What CI runs (.ci/run): make test, then the container smoke test. Run it before handing in: a registration the
+# unit tests pass can still fail the smoke test's checks (session 28's hand-in did).
+ci:
+	.ci/run
 
 test-fast: $(STAMP)
 	$(BIN)/pytest -q -m "not slow"

@@ -55,7 +55,7 @@ def test_register_without_bundle_uses_the_shipped_one(bench, capsys):
 
 def test_every_pose_of_the_smoke_registration_is_rigid():
     """The container smoke test's request (docker/smoke_client.py: the SUN3D pair, seed 0) in process: the
-    response's poses, stage 1's included, are rotations with translations, whether it succeeds or not (the
+    response's poses, stage 1's included, are rigid with a translation under 100 m, succeeding or not (the
     shipped c19s3 once gave a stage-1 "pose" of a camera 5,000 km away: P3P on coincident pixels)."""
     from grip import io
     from grip.data.samples import sun3d_pair

@@ -32,8 +32,8 @@ from grip.runtime.evaluation import (
     t0_entries_from_pairs,
     t0_pair,
 )
-from grip.runtime.matching import format_guided, parse_guided
-from grip.runtime.pipeline import check_hypotheses, check_screen
+from grip.runtime.matching import check_guided_screen, format_guided, parse_guided
+from grip.runtime.pipeline import check_hypotheses
 
 __all__ = ["merge", "parse_noise", "run_checkpoint"]
 
@@ -69,7 +69,7 @@ def run_checkpoint(args: argparse.Namespace) -> int:
         check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
         cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, guided_starts=args.guided_starts))
     if args.guided_screen is not None:
-        screen = check_screen(args.guided_screen)
+        screen = check_guided_screen(args.guided_screen, "--guided-screen")
         cfg = cfg.replace(matching=dataclasses.replace(cfg.matching, guided_screen=screen))
     ckpt_stage = checkpoint_stage(card)
     stage = ckpt_stage if args.stage is None else args.stage

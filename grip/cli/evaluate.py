@@ -44,8 +44,8 @@ from grip.runtime.evaluation import (
     select_pairs,
     t0_pair,
 )
-from grip.runtime.matching import format_guided, parse_guided
-from grip.runtime.pipeline import check_hypotheses, check_screen
+from grip.runtime.matching import check_guided_screen, format_guided, parse_guided
+from grip.runtime.pipeline import check_hypotheses
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -180,7 +180,9 @@ def run_bundle(args: argparse.Namespace) -> int:
         check_hypotheses(args.guided_starts, "--guided-starts")  # the same range, 1..8
         registrar.replace_matching_settings(guided_starts=args.guided_starts)
     if args.guided_screen is not None:
-        registrar.replace_matching_settings(guided_screen=check_screen(args.guided_screen))
+        registrar.replace_matching_settings(
+            guided_screen=check_guided_screen(args.guided_screen, "--guided-screen")
+        )
     spec = registrar.spec
     stage = registrar.stages if args.stage is None else args.stage
     if stage > registrar.stages:

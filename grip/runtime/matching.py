@@ -104,10 +104,15 @@ class MatchingConfig:
         if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_GUIDED_STARTS:
             message = f"must be an integer 1..{MAX_GUIDED_STARTS}, got {k!r}"
             raise GripInputError("matching.guided_starts", message, field="guided_starts")
-        d = self.guided_screen
-        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
-            message = f"must be an integer >= 0 (0: every pass), got {d!r}"
-            raise GripInputError("matching.guided_screen", message, field="guided_screen")
+        check_guided_screen(self.guided_screen)
+
+
+def check_guided_screen(depth: Any, source: str = "matching.guided_screen") -> int:
+    """matching.guided_screen (or the flag ``source`` that sets it): an int >= 0; GripInputError otherwise."""
+    if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
+        raise GripInputError(source, f"must be an integer >= 0 (0: every pass), got {depth!r}",
+                             field="guided_screen")  # fmt: skip
+    return depth
 
 
 @dataclass(frozen=True)

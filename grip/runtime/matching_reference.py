@@ -11,23 +11,26 @@ import numpy as np
 from grip.runtime.matching import no_matches, select_coarse_pairs, within
 
 
-def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
-    """Mask of entries in both their row's and their column's top-k. sim (..., A, B) -> bool same shape.
-    Entries equal to -inf never count."""
+def _in_topk(sim: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the entries in their row's and in their column's top-k: sim (..., A, B) -> two bool arrays of
+    its shape (-inf entries may be in them; the callers drop them)."""
     a, b = sim.shape[-2], sim.shape[-1]
     kr, kc = min(k, b), min(k, a)
     row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
     col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
-    return (sim >= row_thr) & (sim >= col_thr) & np.isfinite(sim)
+    return sim >= row_thr, sim >= col_thr
+
+
+def _mutual_topk(sim: np.ndarray, k: int) -> np.ndarray:
+    """Mask of the finite entries in both their row's and their column's top-k. sim (..., A, B)."""
+    in_row, in_col = _in_topk(sim, k)
+    return in_row & in_col & np.isfinite(sim)
 
 
 def _topk_either(sim: np.ndarray, k: int) -> np.ndarray:
-    """Mask of entries in their row's or their column's top-k (finite entries only). sim (A, B)."""
-    a, b = sim.shape
-    kr, kc = min(k, b), min(k, a)
-    row_thr = -np.partition(-sim, kr - 1, axis=-1)[..., kr - 1 : kr]
-    col_thr = -np.partition(-sim, kc - 1, axis=-2)[..., kc - 1 : kc, :]
-    return ((sim >= row_thr) | (sim >= col_thr)) & np.isfinite(sim)
+    """Mask of the finite entries in their row's or their column's top-k. sim (..., A, B)."""
+    in_row, in_col = _in_topk(sim, k)
+    return (in_row | in_col) & np.isfinite(sim)
 
 
 def coarse_matching_reference(
@@ -41,12 +44,7 @@ def coarse_matching_reference(
     min_pairs: int = 96,
     allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference of grip.runtime.matching.coarse_matching (same contract, no ``similarity``). Mutual top-k
-    patch/node pairs. Pairs are kept if their feature distance sqrt(2 - 2 cos) <= ``max_distance``; when fewer
-    pass, the ``min_pairs`` best mutual pairs are kept,
-    and when there are fewer mutual pairs than that, the best one-sided top-k pairs fill up to ``min_pairs``.
-    ``allowed`` (M, N_c) bool: the only candidate pairs (a T0 window; None: all).
-    Returns ``img_idx`` (P,), ``pcd_idx`` (P,) int64 and ``scores`` (P,) = cosine, best first."""
+    """Reference of grip.runtime.matching.coarse_matching: its arguments (but ``similarity``) and results."""
     sim = np.asarray(img_feats_c, np.float32) @ np.asarray(pcd_feats_c, np.float32).T  # (M, N_c)
     if allowed is not None:
         sim[~np.asarray(allowed, bool)] = -np.inf
@@ -74,12 +72,7 @@ def fine_matching_reference(
     min_similarity: float = 0.75,
     window: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reference of grip.runtime.matching.fine_matching (same contract). Mutual top-k between the fine
-    pixels of each matched patch and the points of its node.
-    img_feats_f (H_f*W_f, C), pcd_feats_f (N_f, C), img_patch_index (M, r*r), pcd_patch_index /
-    pcd_patch_mask (N_c, S), coarse_img / coarse_pcd (P,); ``window`` (pixel_uv (H_f*W_f, 2), point_uv
-    (N_f, 2), radius): only pixel / point pairs within radius are candidates. Returns pixel (K,), point (K,)
-    indices and cosine scores (K,), unsorted."""
+    """Reference of grip.runtime.matching.fine_matching: the same arguments and results."""
     if len(coarse_img) == 0:
         return no_matches()
     pix = img_patch_index[coarse_img]  # (P, R)

@@ -346,14 +346,6 @@ def check_hypotheses(hypotheses: Any, source: str = "hypotheses") -> int:
     return int(hypotheses)
 
 
-def check_screen(depth: Any, source: str = "--guided-screen") -> int:
-    """matching.guided_screen from a flag: an int >= 0; GripInputError naming ``source`` otherwise."""
-    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or int(depth) < 0:
-        raise GripInputError(source, f"must be an integer >= 0 (0: every pass), got {depth!r}",
-                             field="guided_screen")  # fmt: skip
-    return int(depth)
-
-
 def stage1_hypotheses(
     result: StageResult, prep: Prepared, spec: InferenceSpec, k: int, method: str | None, *, seed: int = 0
 ) -> tuple[list[np.ndarray], float]:
